@@ -1,0 +1,1 @@
+"""Synthetic CCTA phantoms."""

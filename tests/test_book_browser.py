@@ -1,0 +1,135 @@
+"""The built book in headless Chromium, opened from disk with no network: math, widgets and 3D render.
+
+Runs after the book is built (`make test` builds it first; marker `built_book`). Screenshots are
+kept in _build/screenshots/ for a person to look at.
+"""
+
+from __future__ import annotations
+
+import io
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+from playwright import sync_api
+
+pytestmark = pytest.mark.built_book
+
+ROOT = Path(__file__).resolve().parents[1]
+HTML = ROOT / "_build" / "html"
+SHOTS = ROOT / "_build" / "screenshots"
+LOCAL_SCHEMES = ("file:", "data:", "about:", "blob:")
+CHROMIUM_ARGS = [
+    "--no-sandbox", "--disable-gpu", "--enable-unsafe-swiftshader", "--use-angle=swiftshader",
+    "--disable-background-networking", "--disable-component-update", "--disable-sync",
+    "--no-first-run", "--disable-default-apps",
+]
+PAGE_TIMEOUT_MS = 60_000
+
+
+def _pixels(png: bytes) -> np.ndarray:
+    import matplotlib.image
+
+    return matplotlib.image.imread(io.BytesIO(png), format="png")[..., :3]  # (H, W, 3) in [0, 1]
+
+
+def _not_blank(png: bytes) -> tuple[float, float]:
+    """(std of the pixels, fraction of pixels that are not the background colour)."""
+    img = _pixels(png)
+    background = np.median(img.reshape(-1, 3), axis=0)
+    differs = np.abs(img - background).max(axis=-1) > 0.08
+    return float(img.std()), float(differs.mean())
+
+
+@pytest.fixture(scope="module")
+def intro_page():
+    """The intro page, reached through the built index.html, with its console and requests logged."""
+    chromium = shutil.which("chromium")
+    if chromium is None:
+        pytest.fail("chromium is not installed: `make test` installs it (apt-get install chromium)")
+    index = HTML / "index.html"
+    if not index.exists():
+        pytest.fail(f"{index} is missing: build the book first (`make book`)")
+    SHOTS.mkdir(parents=True, exist_ok=True)
+
+    log = {"console": [], "page_errors": [], "remote": [], "failed": []}
+    with sync_api.sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=chromium, args=CHROMIUM_ARGS, headless=True)
+        page = browser.new_page(viewport={"width": 1280, "height": 1000})
+        page.on("console", lambda m: log["console"].append((m.type, m.text, m.location.get("url", ""))))
+        page.on("pageerror", lambda e: log["page_errors"].append(str(e)))
+        page.on("requestfailed", lambda r: log["failed"].append(r.url))
+        page.on("request", lambda r: None if r.url.startswith(LOCAL_SCHEMES) else log["remote"].append(r.url))
+        page.goto(index.as_uri(), wait_until="load", timeout=PAGE_TIMEOUT_MS)
+        page.wait_for_url("**/book/intro.html", timeout=PAGE_TIMEOUT_MS)
+        page.wait_for_load_state("load")
+        page.wait_for_selector("mjx-container svg", state="attached", timeout=PAGE_TIMEOUT_MS)
+        page.wait_for_selector(".wof-subdivision-counter input", timeout=PAGE_TIMEOUT_MS)
+        frame_el = page.wait_for_selector("iframe.wof-view-3d", timeout=PAGE_TIMEOUT_MS)
+        frame = frame_el.content_frame()
+        frame.wait_for_selector("canvas", state="attached", timeout=PAGE_TIMEOUT_MS)
+        page.wait_for_timeout(2000)  # let vtk.js draw its first frame
+        page.screenshot(path=str(SHOTS / "intro_full.png"), full_page=True)
+        yield page, frame_el, frame, log
+        browser.close()
+
+
+def test_intro_page_needs_nothing_from_the_network(intro_page):
+    *_, log = intro_page
+    assert log["remote"] == [], f"the page asked for non-local URLs: {log['remote']}"
+    assert log["failed"] == [], f"these requests failed (missing files?): {log['failed']}"
+
+
+def test_intro_page_has_no_script_errors(intro_page):
+    *_, log = intro_page
+    assert log["page_errors"] == [], f"uncaught errors on the page: {log['page_errors']}"
+    errors = [c for c in log["console"] if c[0] == "error"]
+    assert errors == [], f"console errors (blocked or missing scripts?): {errors}"
+
+
+def test_math_renders_as_svg(intro_page):
+    page, *_ = intro_page
+    display_math = page.locator("mjx-container[display='true']").first
+    png = display_math.screenshot(path=str(SHOTS / "intro_math.png"))
+    box = display_math.bounding_box()
+    assert box["width"] > 100 and box["height"] > 15, f"display equation too small: {box}"
+    std, ink = _not_blank(png)
+    assert ink > 0.02, f"the rendered equation is blank (ink fraction {ink:.3f})"
+
+
+def test_3d_view_draws_the_mesh(intro_page):
+    page, frame_el, frame, _ = intro_page
+    size = frame.evaluate("() => { const c = document.querySelector('canvas');"
+                          " return [c.width, c.height]; }")
+    assert min(size) > 100, f"vtk.js canvas has size {size}"
+    png = frame_el.screenshot(path=str(SHOTS / "intro_3d.png"))
+    std, ink = _not_blank(png)
+    assert ink > 0.05, f"the 3D view looks empty: {ink:.3f} of its pixels differ from the background"
+    assert std > 0.05, f"the 3D view is nearly uniform (pixel std {std:.3f})"
+
+
+def test_3d_view_rotates_when_dragged(intro_page):
+    page, frame_el, _, _ = intro_page
+    before = _pixels(frame_el.screenshot())
+    box = frame_el.bounding_box()
+    x0, y0 = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
+    page.mouse.move(x0, y0)
+    page.mouse.down()
+    for k in range(1, 11):
+        page.mouse.move(x0 + 15 * k, y0 + 4 * k)
+    page.mouse.up()
+    page.wait_for_timeout(500)
+    after = _pixels(frame_el.screenshot(path=str(SHOTS / "intro_3d_rotated.png")))
+    changed = float((np.abs(after - before).max(axis=-1) > 0.08).mean())
+    assert changed > 0.02, f"dragging changed only {changed:.3%} of the view: not interactive?"
+
+
+def test_widget_slider_updates_in_the_page(intro_page):
+    page, *_ = intro_page
+    counter = page.locator(".wof-subdivision-counter")
+    assert "level 4: V = 2562, E = 7680, F = 5120" in counter.inner_text()
+    slider = counter.locator("input")
+    slider.fill("6")  # range inputs take fill() as a value change
+    slider.dispatch_event("input")
+    assert "level 6: V = 40962, E = 122880, F = 81920" in counter.inner_text()

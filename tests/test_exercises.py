@@ -1,0 +1,64 @@
+"""Exercise checkers: a right answer passes, typical wrong answers get the hint that fits."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from wof_teach import exercises
+
+
+def _right(seed_mm, directions, center_mm, radius_mm):
+    offset = seed_mm - center_mm
+    b = directions @ offset
+    return -b + np.sqrt(b**2 - offset @ offset + radius_mm**2)
+
+
+def test_right_answer_passes_every_case():
+    result = exercises.check_ray_sphere_radius(_right)
+    assert bool(result) and result.n_passed == result.n_cases == 4
+    assert repr(result) == "ray_sphere_radius: 4/4 cases pass"
+
+
+def test_hand_worked_case_off_centre_seed():
+    # seed 2 mm along +x in a 5 mm sphere: +x has 3 mm to go, -x 7 mm, +y sqrt(25 - 4) mm
+    dirs = np.array([[1.0, 0, 0], [-1.0, 0, 0], [0, 1.0, 0]])
+    t = exercises._ray_sphere_radius(np.array([2.0, 0, 0]), dirs, np.zeros(3), 5.0)
+    np.testing.assert_allclose(t, [3.0, 7.0, np.sqrt(21.0)], atol=1e-12)
+
+
+def test_wrong_root_gets_the_quadratic_hint():
+    def wrong_root(seed_mm, directions, center_mm, radius_mm):
+        offset = seed_mm - center_mm
+        b = directions @ offset
+        return -b - np.sqrt(b**2 - offset @ offset + radius_mm**2)
+
+    result = exercises.check_ray_sphere_radius(wrong_root)
+    assert not result
+    assert "expected 5.0000, got -5.0000" in result.hint
+    assert "seed at the centre" in result.hint
+
+
+def test_wrong_shape_is_reported_with_both_shapes():
+    result = exercises.check_ray_sphere_radius(lambda s, d, c, r: _right(s, d, c, r)[:, None])
+    assert not result
+    assert "expected shape (3,), got (3, 1)" in result.hint
+
+
+def test_stub_counts_as_not_attempted():
+    def stub(*args):
+        raise NotImplementedError("Exercise: ray_sphere_radius")
+
+    result = exercises.check_ray_sphere_radius(stub)
+    assert not result and result.n_passed == 0
+    assert "not attempted yet" in repr(result)
+
+
+def test_a_crash_in_the_readers_code_is_reported_not_raised():
+    result = exercises.check_ray_sphere_radius(lambda *a: 1 / 0)
+    assert not result
+    assert "raised ZeroDivisionError" in result.hint
+
+
+def test_nan_answers_are_flagged():
+    result = exercises.check_ray_sphere_radius(lambda s, d, c, r: np.full(len(d), np.nan))
+    assert "NaN or inf" in result.hint

@@ -1,0 +1,99 @@
+"""wof_teach.viz: meshes in, a self-contained 3D page and a non-blank PNG out."""
+
+from __future__ import annotations
+
+import io
+import re
+
+import numpy as np
+import pytest
+import torch
+
+from wof_teach import viz
+
+TETRA_VERTICES = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]])
+TETRA_FACES = np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])   # outward
+
+
+class _MeshLike:
+    def __init__(self, vertices, faces):
+        self.vertices, self.faces = vertices, faces
+
+
+def test_to_polydata_keeps_positions_and_triangles():
+    poly = viz.to_polydata((TETRA_VERTICES, TETRA_FACES))
+    np.testing.assert_array_equal(np.asarray(poly.points), TETRA_VERTICES)
+    np.testing.assert_array_equal(np.asarray(poly.regular_faces), TETRA_FACES)
+
+
+def test_to_polydata_takes_mesh_objects_and_torch_tensors():
+    mesh = _MeshLike(torch.tensor(TETRA_VERTICES, dtype=torch.float32), torch.tensor(TETRA_FACES))
+    poly = viz.to_polydata(mesh)
+    assert poly.n_points == 4 and poly.n_cells == 4
+    np.testing.assert_allclose(np.asarray(poly.points), TETRA_VERTICES, atol=1e-6)
+
+
+@pytest.mark.parametrize("faces, message", [
+    (np.array([[0, 1, 4]]), r"faces index vertices 0\.\.3, got 0\.\.4"),
+    (np.array([[0, 1, 2, 3]]), r"faces must be \(F, 3\) triangles, got \(1, 4\)"),
+])
+def test_to_polydata_rejects_bad_faces(faces, message):
+    with pytest.raises(ValueError, match=message):
+        viz.to_polydata((TETRA_VERTICES, faces))
+
+
+def test_to_polydata_rejects_2d_vertices():
+    with pytest.raises(ValueError, match=r"vertices must be \(V, 3\), got \(4, 2\)"):
+        viz.to_polydata((TETRA_VERTICES[:, :2], TETRA_FACES))
+
+
+def test_to_polydata_names_what_it_cannot_draw():
+    with pytest.raises(TypeError, match="cannot draw int"):
+        viz.to_polydata(3)
+
+
+def test_unknown_mode_is_a_clear_error(monkeypatch):
+    monkeypatch.setenv("WOF_VIZ", "webgl")
+    with pytest.raises(ValueError, match=r"WOF_VIZ='webgl': expected one of \('trame', 'static'\)"):
+        viz.viz_mode()
+
+
+@pytest.fixture(scope="module")
+def tetra_view():
+    import os
+    os.environ["WOF_VIZ"] = "static"
+    return viz.show((TETRA_VERTICES, TETRA_FACES), scalars=np.arange(4.0), title="A tetrahedron",
+                    window_size=(320, 240))
+
+
+def test_static_png_has_the_window_size_and_is_not_blank(tetra_view):
+    import matplotlib.image
+
+    img = matplotlib.image.imread(io.BytesIO(tetra_view.png), format="png")
+    assert img.shape[:2] == (240, 320)
+    background = img[0, 0, :3]
+    assert (np.abs(img[..., :3] - background).max(axis=-1) > 0.1).mean() > 0.02
+
+
+def test_static_page_is_self_contained(tetra_view):
+    page = tetra_view.vtkjs_html
+    assert page.lstrip().lower().startswith(("<!doctype html", "<html"))
+    assert len(page) > 100_000, "vtk.js and the scene should be inlined in the page"
+    external = re.findall(r"""(?:src|href)\s*=\s*["'](?:https?:)?//""", page)
+    assert external == [], f"the 3D page loads external resources: {external}"
+    assert "Using wasm_dir" not in page
+
+
+def test_html_fragment_embeds_page_and_png(tetra_view):
+    fragment = tetra_view.to_html()
+    assert fragment.count("<iframe") == 1 and 'class="wof-view-3d"' in fragment
+    assert "srcdoc=" in fragment and "data:image/png;base64," in fragment
+    assert 'title="A tetrahedron"' in fragment
+    bundle = tetra_view._repr_mimebundle_()
+    assert set(bundle) == {"text/html", "image/png"}
+
+
+def test_show_rejects_nothing_to_draw():
+    with pytest.raises(ValueError, match="at least one mesh"):
+        viz.show()
+

@@ -1,0 +1,126 @@
+"""Check a reader's exercise answers and say specifically what is wrong.
+
+Every chapter's exercises. A checker takes the reader's function, runs it on cases whose answers
+can be worked out by hand, and returns a :class:`CheckResult` that shows as ``4/4 cases pass``
+or as the first failing case with a hint. Positions are world mm, like the rest of the library.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Callable, NamedTuple
+
+import numpy as np
+
+RTOL = 1e-5
+ATOL_MM = 1e-5
+
+
+@dataclass(frozen=True)
+class CheckResult:
+    """What a checker found. True when every case passed; its repr is the message to the reader.
+
+    Attributes:
+        exercise: the function the reader writes, e.g. ``"ray_sphere_radius"``.
+        n_passed: cases that gave the expected answer.
+        n_cases: cases run.
+        hint: for the first failing case, what went wrong and a likely cause; "" when all pass.
+    """
+
+    exercise: str
+    n_passed: int
+    n_cases: int
+    hint: str = ""
+
+    def __bool__(self) -> bool:
+        return self.n_cases > 0 and self.n_passed == self.n_cases
+
+    def __repr__(self) -> str:
+        head = f"{self.exercise}: {self.n_passed}/{self.n_cases} cases pass"
+        return head if self else f"{head}\n  {self.hint}"
+
+
+class Case(NamedTuple):
+    """One checked call: ``fn(*args)`` must return ``expected`` (numerically close)."""
+
+    name: str
+    args: tuple
+    expected: np.ndarray
+    hint: str
+
+
+def run_cases(exercise: str, fn: Callable[..., Any], cases: list[Case]) -> CheckResult:
+    """Call `fn` on every case and compare with the expected array (shape first, then values).
+
+    A stub that raises ``NotImplementedError`` is reported as not attempted, not as a crash.
+    """
+    n_passed, hint = 0, ""
+    for case in cases:
+        try:
+            got = fn(*case.args)
+        except NotImplementedError:
+            return CheckResult(exercise, 0, len(cases),
+                               "not attempted yet: replace the `raise NotImplementedError` with your code")
+        except Exception as err:  # the reader's code: report, don't crash the notebook
+            problem = f"case '{case.name}' raised {type(err).__name__}: {err}"
+        else:
+            problem = _compare(case, got)
+        if problem:
+            hint = hint or problem
+        else:
+            n_passed += 1
+    return CheckResult(exercise, n_passed, len(cases), hint)
+
+
+def _compare(case: Case, got: Any) -> str:
+    """'' when `got` matches the case, else a sentence saying how it differs."""
+    if hasattr(got, "detach"):  # a torch tensor
+        got = got.detach().cpu().numpy()
+    got = np.asarray(got, dtype=float)
+    expected = np.asarray(case.expected, dtype=float)
+    if got.shape != expected.shape:
+        return f"case '{case.name}': expected shape {expected.shape}, got {got.shape}. {case.hint}"
+    if not np.all(np.isfinite(got)):
+        return f"case '{case.name}': the answer contains NaN or inf. {case.hint}"
+    if not np.allclose(got, expected, rtol=RTOL, atol=ATOL_MM):
+        worst = int(np.argmax(np.abs(got - expected).ravel()))
+        return (f"case '{case.name}': expected {expected.ravel()[worst]:.4f}, "
+                f"got {got.ravel()[worst]:.4f} at element {worst}. {case.hint}")
+    return ""
+
+
+# --- Introduction: where a ray from a seed leaves a sphere ----------------------------------
+
+def _ray_sphere_radius(seed_mm: np.ndarray, directions: np.ndarray, center_mm: np.ndarray,
+                       radius_mm: float) -> np.ndarray:
+    """Reference answer: distance t_mm >= 0 with |seed + t d - center| = radius, seed inside."""
+    offset_mm = seed_mm - center_mm                                      # (3,)
+    b_mm = directions @ offset_mm                                        # (R,) d . (s - c)
+    c_mm2 = offset_mm @ offset_mm - radius_mm**2                         # < 0 inside
+    return -b_mm + np.sqrt(b_mm**2 - c_mm2)                              # (R,) the positive root
+
+
+def check_ray_sphere_radius(fn: Callable[..., Any]) -> CheckResult:
+    """Check ``fn(seed_mm (3,), directions (R, 3), center_mm (3,), radius_mm) -> (R,) t_mm``."""
+    axes = np.eye(3)
+    diag = np.array([[1.0, 1.0, 1.0]]) / np.sqrt(3.0)
+    rng = np.random.default_rng(0)
+    random_dirs = rng.normal(size=(16, 3))
+    random_dirs /= np.linalg.norm(random_dirs, axis=1, keepdims=True)
+    origin = np.zeros(3)
+    cases = [
+        Case("seed at the centre", (origin, axes, origin, 5.0), np.full(3, 5.0),
+             "With the seed at the centre every ray has length radius_mm."),
+        Case("seed 2 mm off-centre along x",
+             (np.array([2.0, 0.0, 0.0]), np.vstack([axes[:1], -axes[:1], axes[1:2]]), origin, 5.0),
+             np.array([3.0, 7.0, np.sqrt(21.0)]),
+             "Along +x the ray has 5 - 2 = 3 mm to go, along -x 5 + 2 = 7 mm; along +y "
+             "Pythagoras gives sqrt(25 - 4). Keep the larger root of the quadratic."),
+        Case("one diagonal ray", (origin, diag, np.array([1.0, 1.0, 1.0]), 2.0),
+             _ray_sphere_radius(origin, diag, np.array([1.0, 1.0, 1.0]), 2.0),
+             "Solve |s + t d - c|^2 = r^2 for t: t^2 + 2 t d.(s - c) + |s - c|^2 - r^2 = 0."),
+        Case("16 random rays", (np.array([1.0, -2.0, 0.5]), random_dirs, np.array([0.0, 1.0, 0.0]), 9.0),
+             _ray_sphere_radius(np.array([1.0, -2.0, 0.5]), random_dirs, np.array([0.0, 1.0, 0.0]), 9.0),
+             "Handle all R rays at once: directions is (R, 3), the answer (R,)."),
+    ]
+    return run_cases("ray_sphere_radius", fn, cases)
