@@ -106,15 +106,23 @@ def paint(grid: Grid, layers: list[Layer], background_hu: float,
     volume = np.full(grid.shape, background_hu, dtype=np.float32)
     masks = {name: np.zeros(grid.shape, dtype=bool) for name in keep}
     ramp_mm = float(grid.spacing_mm.mean())
+    centers: dict[tuple, np.ndarray] = {}      # layers in the same box share one array of points
     for layer in layers:
-        if layer.bounds_mm is None:
+        bounds = layer.bounds_mm if layer.bounds_mm is not None else shapes.bounds_of(layer.shape)
+        if bounds is not None and layer.rings:
+            grow = max(0.0, *(offset for offset, _ in layer.rings)) * 1.5 + 1.0
+            bounds = (bounds[0] - grow, bounds[1] + grow)
+        if bounds is None:
             lo, hi = np.zeros(3, dtype=int), np.array(grid.shape)
         else:
-            lo, hi = grid.index_box(*layer.bounds_mm)
+            lo, hi = grid.index_box(*bounds)
         if np.any(hi <= lo):
             continue
         box = tuple(slice(a, b) for a, b in zip(lo, hi))
-        value = layer.shape.sdf(grid.centers_mm(lo, hi)).reshape(hi - lo)            # (i, j, k) mm
+        key = (*lo, *hi)
+        if key not in centers:
+            centers[key] = grid.centers_mm(lo, hi)
+        value = layer.shape.sdf(centers[key]).reshape(hi - lo)                       # (i, j, k) mm
         for offset_mm, hu in sorted(((0.0, layer.hu), *layer.rings), key=lambda ring: -ring[0]):
             cover = np.clip(0.5 - (value - offset_mm) / ramp_mm, 0.0, 1.0).astype(np.float32)
             volume[box] += cover * (np.float32(hu) - volume[box])                     # partial volume

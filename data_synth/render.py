@@ -94,12 +94,12 @@ def tissue_layers(ph: Phantom) -> list[ct.Layer]:
         ct.Layer("sac", sac, t.fat, heart_box, rings=((ph.heart.pericardium_mm, t.pericardium),)),
         ct.Layer("aorta", h.aorta_blood, t.lv_blood, rings=((wall, t.muscle),)),
         ct.Layer("pulmonary", h.pulmonary_blood, t.rv_blood, rings=((wall, t.muscle),)),
-        ct.Layer("la", h.la_blood, t.lv_blood, heart_box, rings=((ph.heart.atrial_wall_mm, t.myocardium),)),
-        ct.Layer("ra", h.ra_blood, t.rv_blood, heart_box, rings=((ph.heart.atrial_wall_mm, t.myocardium),)),
-        ct.Layer("rv_wall", h.rv_outer, t.myocardium, heart_box),
-        ct.Layer("rv", h.rv_cavity, t.rv_blood, heart_box),
-        ct.Layer("lv_outer", h.lv_outer, t.myocardium, heart_box),
-        ct.Layer("lv_cavity", h.lv_cavity, t.lv_blood, heart_box),
+        ct.Layer("la", h.la_blood, t.lv_blood, rings=((ph.heart.atrial_wall_mm, t.myocardium),)),
+        ct.Layer("ra", h.ra_blood, t.rv_blood, rings=((ph.heart.atrial_wall_mm, t.myocardium),)),
+        ct.Layer("rv_wall", h.rv_outer, t.myocardium),
+        ct.Layer("rv", h.rv_cavity, t.rv_blood),
+        ct.Layer("lv_outer", h.lv_outer, t.myocardium),
+        ct.Layer("lv_cavity", h.lv_cavity, t.lv_blood),
     ]
     for v in ph.vessels:
         box = _tube_box(v)

@@ -49,10 +49,17 @@ class Ellipsoid:
     semi_axes_mm: np.ndarray   # (3,)
 
     def sdf(self, points_mm: np.ndarray) -> np.ndarray:
-        q = (points_mm - self.center_mm) @ self.rotation              # (N, 3) ellipsoid frame
-        k0 = np.linalg.norm(q / self.semi_axes_mm, axis=1)            # (N,)
-        k1 = np.linalg.norm(q / self.semi_axes_mm**2, axis=1)         # (N,)
+        # q / a and q / a^2 in one product each: x_i = ((p - c) R)_i / a_i
+        x = (points_mm - self.center_mm) @ (self.rotation / self.semi_axes_mm)        # (N, 3)
+        k0 = np.sqrt(np.einsum("ni,ni->n", x, x))                                     # |q / a|
+        y = x / self.semi_axes_mm
+        k1 = np.sqrt(np.einsum("ni,ni->n", y, y))                                     # |q / a^2|
         return k0 * (k0 - 1.0) / np.maximum(k1, EPS_MM)
+
+    def bounds_mm(self) -> tuple[np.ndarray, np.ndarray]:
+        """Exact axis-aligned world box of the ellipsoid."""
+        half = np.sqrt(((self.rotation * self.semi_axes_mm) ** 2).sum(axis=1))
+        return self.center_mm - half, self.center_mm + half
 
 
 @dataclass(frozen=True)
@@ -73,6 +80,10 @@ class Capsule:
     a_mm: np.ndarray
     b_mm: np.ndarray
     radius_mm: float
+
+    def bounds_mm(self) -> tuple[np.ndarray, np.ndarray]:
+        lo = np.minimum(self.a_mm, self.b_mm) - self.radius_mm
+        return lo, np.maximum(self.a_mm, self.b_mm) + self.radius_mm
 
     def sdf(self, points_mm: np.ndarray) -> np.ndarray:
         ab = self.b_mm - self.a_mm
@@ -145,12 +156,24 @@ def monomials(directions: np.ndarray, degree: int) -> np.ndarray:
     return powers.prod(axis=2)
 
 
+def bounds_of(shape: Shape) -> tuple[np.ndarray, np.ndarray] | None:
+    """An axis-aligned world box (lo, hi) that holds the whole shape, or None when unbounded."""
+    get = getattr(shape, "bounds_mm", None)
+    return get() if get is not None else None
+
+
 @dataclass(frozen=True)
 class Intersection:
     parts: tuple
 
     def sdf(self, points_mm: np.ndarray) -> np.ndarray:
         return np.max([p.sdf(points_mm) for p in self.parts], axis=0)
+
+    def bounds_mm(self) -> tuple[np.ndarray, np.ndarray] | None:
+        boxes = [b for b in map(bounds_of, self.parts) if b is not None]
+        if not boxes:
+            return None
+        return np.max([b[0] for b in boxes], axis=0), np.min([b[1] for b in boxes], axis=0)
 
 
 @dataclass(frozen=True)
@@ -159,6 +182,12 @@ class Union:
 
     def sdf(self, points_mm: np.ndarray) -> np.ndarray:
         return np.min([p.sdf(points_mm) for p in self.parts], axis=0)
+
+    def bounds_mm(self) -> tuple[np.ndarray, np.ndarray] | None:
+        boxes = [bounds_of(p) for p in self.parts]
+        if any(b is None for b in boxes):
+            return None
+        return np.min([b[0] for b in boxes], axis=0), np.max([b[1] for b in boxes], axis=0)
 
 
 @dataclass(frozen=True)
@@ -171,6 +200,9 @@ class Difference:
     def sdf(self, points_mm: np.ndarray) -> np.ndarray:
         return np.maximum(self.keep.sdf(points_mm), -self.cut.sdf(points_mm))
 
+    def bounds_mm(self) -> tuple[np.ndarray, np.ndarray] | None:
+        return bounds_of(self.keep)
+
 
 @dataclass(frozen=True)
 class Offset:
@@ -181,6 +213,14 @@ class Offset:
 
     def sdf(self, points_mm: np.ndarray) -> np.ndarray:
         return self.shape.sdf(points_mm) - self.offset_mm
+
+    def bounds_mm(self) -> tuple[np.ndarray, np.ndarray] | None:
+        box = bounds_of(self.shape)
+        if box is None:
+            return None
+        # Offsets of approximate distances can reach a little further than offset_mm.
+        grow = max(self.offset_mm, 0.0) * 1.5 + 1.0
+        return box[0] - grow, box[1] + grow
 
 
 @dataclass(frozen=True)
@@ -200,41 +240,78 @@ class Tube:
     def __post_init__(self) -> None:
         object.__setattr__(self, "_tree", cKDTree(self.points_mm))
 
-    def closest(self, points_mm: np.ndarray, k: int = 4) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Closest polyline point for each query.
+    def bounds_mm(self) -> tuple[np.ndarray, np.ndarray]:
+        pad = float(self.radii_mm.max()) + 0.5
+        return self.points_mm.min(axis=0) - pad, self.points_mm.max(axis=0) + pad
+
+    def closest(self, points_mm: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Closest polyline point for each query (Q, 3) within `reach_mm` of the polyline.
 
         Returns:
-            distance (Q,) mm, radius (Q,) mm interpolated there, and arc parameter (Q,) in
-            segment units (i + fraction along segment i).
+            distance (Q,) mm (inf beyond reach), the radius (Q,) mm interpolated there, and the
+            arc parameter (Q,) in segment units (i + fraction along segment i).
         """
-        n = len(self.points_mm)
-        _, idx = self._tree.query(points_mm, k=min(k, n))
-        idx = idx.reshape(len(points_mm), -1)                             # (Q, k)
-        best_d = np.full(len(points_mm), np.inf)
-        best_r = np.zeros(len(points_mm))
-        best_s = np.zeros(len(points_mm))
-        for seg_start in (idx - 1, idx):                                  # segments on both sides
-            i = np.clip(seg_start, 0, n - 2)                              # (Q, k) segment index
-            a, b = self.points_mm[i], self.points_mm[i + 1]              # (Q, k, 3)
-            ab = b - a
-            t = np.clip(((points_mm[:, None] - a) * ab).sum(-1) / np.maximum((ab * ab).sum(-1), EPS_MM),
-                        0.0, 1.0)                                         # (Q, k)
-            d = np.linalg.norm(points_mm[:, None] - (a + t[..., None] * ab), axis=-1)   # (Q, k)
-            r = (1 - t) * self.radii_mm[i] + t * self.radii_mm[i + 1]
-            j = np.argmin(d, axis=1)                                      # (Q,)
-            rows = np.arange(len(points_mm))
-            better = d[rows, j] < best_d
-            best_d = np.where(better, d[rows, j], best_d)
-            best_r = np.where(better, r[rows, j], best_r)
-            best_s = np.where(better, i[rows, j] + t[rows, j], best_s)
-        return best_d, best_r, best_s
+        d, i, t = closest_on_polyline(self.points_mm, self._tree, points_mm, self.reach_mm)
+        return d, (1.0 - t) * self.radii_mm[i] + t * self.radii_mm[i + 1], i + t
 
     def sdf(self, points_mm: np.ndarray) -> np.ndarray:
+        d, r, _ = self.closest(points_mm)
         # Beyond reach_mm of every polyline point, reach - max radius is a valid lower bound.
-        out = np.full(len(points_mm), max(self.reach_mm - float(self.radii_mm.max()), 0.0))
-        near_d, _ = self._tree.query(points_mm, k=1, distance_upper_bound=self.reach_mm)
-        near = np.isfinite(near_d)
-        if near.any():
-            d, r, _ = self.closest(points_mm[near])
-            out[near] = d - r
-        return out
+        far_mm = max(self.reach_mm - float(self.radii_mm.max()), 0.0)
+        return np.where(np.isfinite(d), d - r, far_mm)
+
+
+_CLOSEST_CACHE: dict = {}
+CLOSEST_NEIGHBOURS = 4
+
+
+def closest_on_polyline(polyline_mm: np.ndarray, tree: cKDTree, points_mm: np.ndarray,
+                        reach_mm: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Distance from each point to a polyline, the segment it is closest to and where on it.
+
+    The true closest segment touches one of the CLOSEST_NEIGHBOURS nearest polyline vertices for
+    points near a smooth, densely sampled curve. Tubes that share a polyline (lumen, wall,
+    plaque) ask the same question of the same points, so the last answer is kept.
+
+    Returns:
+        distance (Q,) mm (inf for points farther than `reach_mm` from every vertex), segment
+        index i (Q,), fraction t (Q,) in [0, 1] along segment i (0 where far).
+    """
+    key = (id(polyline_mm), len(polyline_mm), reach_mm, points_mm.shape,
+           points_mm[:1].tobytes(), points_mm[-1:].tobytes())
+    if key in _CLOSEST_CACHE:
+        return _CLOSEST_CACHE[key]
+    n_all = len(points_mm)
+    out_d = np.full(n_all, np.inf)
+    out_i = np.zeros(n_all, dtype=np.int64)
+    out_t = np.zeros(n_all)
+    near_d, _ = tree.query(points_mm, k=1, distance_upper_bound=reach_mm)
+    near = np.isfinite(near_d)
+    points_mm = points_mm[near]
+    if len(points_mm) == 0:
+        return out_d, out_i, out_t
+    n = len(polyline_mm)
+    _, idx = tree.query(points_mm, k=min(CLOSEST_NEIGHBOURS, n))
+    idx = idx.reshape(len(points_mm), -1)                                  # (Q, k)
+    rows = np.arange(len(points_mm))
+    best_d = np.full(len(points_mm), np.inf)
+    best_i = np.zeros(len(points_mm), dtype=np.int64)
+    best_t = np.zeros(len(points_mm))
+    for seg_start in (idx - 1, idx):                                       # segments on both sides
+        i = np.clip(seg_start, 0, n - 2)                                   # (Q, k)
+        a = polyline_mm[i]                                                 # (Q, k, 3)
+        ab = polyline_mm[i + 1] - a
+        ap = points_mm[:, None] - a
+        t = np.clip(np.einsum("qkc,qkc->qk", ap, ab) / np.maximum(np.einsum("qkc,qkc->qk", ab, ab), EPS_MM),
+                    0.0, 1.0)                                              # (Q, k)
+        off = ap - t[..., None] * ab
+        d = np.sqrt(np.einsum("qkc,qkc->qk", off, off))                    # (Q, k)
+        j = np.argmin(d, axis=1)                                           # (Q,)
+        better = d[rows, j] < best_d
+        best_d = np.where(better, d[rows, j], best_d)
+        best_i = np.where(better, i[rows, j], best_i)
+        best_t = np.where(better, t[rows, j], best_t)
+    out_d[near], out_i[near], out_t[near] = best_d, best_i, best_t
+    _CLOSEST_CACHE.clear()
+    _CLOSEST_CACHE[key] = (out_d, out_i, out_t)
+    return out_d, out_i, out_t

@@ -406,7 +406,8 @@ def _check_centerlines(centerlines: Sequence[Centerline], where: Path) -> None:
 # ---------------------------------------------------------------------------------------- save
 
 
-def save_subject(subject: Subject, path: PathLike, *, overwrite: bool = False) -> Path:
+def save_subject(subject: Subject, path: PathLike, *, overwrite: bool = False,
+                 extra_files: Mapping[str, str | bytes] | None = None) -> Path:
     """Validate a subject and write it as a subject folder, all or nothing.
 
     The image is stored as int16 when every value is an integer in int16 range (the CT
@@ -418,6 +419,8 @@ def save_subject(subject: Subject, path: PathLike, *, overwrite: bool = False) -
         subject: what to write; `subject.path` is ignored.
         path: the folder to create.
         overwrite: replace an existing folder at `path` (only once the new one is complete).
+        extra_files: more files to write inside the folder before it appears, as
+            {relative path: text or bytes}, e.g. data_synth's {"truth/phantom.json": ...}.
 
     Returns:
         `path`, as a Path.
@@ -428,8 +431,21 @@ def save_subject(subject: Subject, path: PathLike, *, overwrite: bool = False) -
     """
     target = Path(path)
     _check_subject(subject, target)
+    extra = dict(extra_files or {})
+    for rel in extra:
+        parts = Path(rel).parts
+        if Path(rel).is_absolute() or ".." in parts or not parts or parts[0] in (IMAGE_FILE, MASKS_DIR):
+            raise ValueError(f"extra_files: {rel!r} must be a relative path inside the folder, "
+                             f"not under {IMAGE_FILE} or {MASKS_DIR}/")
     with atomic_folder(target, overwrite=overwrite) as folder:
         _write_subject(subject, folder)
+        for rel, content in sorted(extra.items()):
+            dest = folder / rel
+            dest.parent.mkdir(parents=True, exist_ok=True)
+            if isinstance(content, bytes):
+                dest.write_bytes(content)
+            else:
+                dest.write_text(content)
     return target
 
 
