@@ -22,6 +22,7 @@ STEP_MM = 0.1                 # spacing of the dense centerline polyline
 CLEARANCE_MM = 1.2            # fat between the vessel wall and the nearest chamber wall
 VESSEL_WALL_MM = 0.5
 DISTAL_RADIUS_MM = 0.8
+STENOSIS_ATTEMPTS = 20
 PUSH_MAX_MM = 30.0
 PUSH_STEP_MM = 0.25
 PUSH_ROUNDS = 3
@@ -235,16 +236,24 @@ def build_vessels(heart: Heart, rng: np.random.Generator) -> tuple[Vessel, ...]:
 
 
 def draw_stenoses(vessels: tuple[Vessel, ...], rng: np.random.Generator) -> tuple[Stenosis, ...]:
-    """One to three stenoses on random vessels, away from the ends."""
-    out = []
+    """One to three separate stenoses on LAD, LCx or RCA, away from the ends and each other."""
+    out: list[Stenosis] = []
     for _ in range(int(rng.integers(1, 4))):
-        vessel = vessels[int(rng.integers(1, len(vessels)))]    # not the short LM
-        length = rng.uniform(4.0, 10.0)
-        arc = vessel.arc_mm[-1]
-        center = rng.uniform(0.15 * arc + length, 0.7 * arc)
+        for _attempt in range(STENOSIS_ATTEMPTS):
+            vessel = vessels[int(rng.integers(1, len(vessels)))]    # not the short LM
+            length = rng.uniform(4.0, 10.0)
+            arc = vessel.arc_mm[-1]
+            center = rng.uniform(0.15 * arc + length, 0.7 * arc)
+            clash = any(st.vessel == vessel.name and abs(st.center_mm - center) < (st.length_mm + length) / 2 + 2.0
+                        for st in out)
+            if not clash:
+                break
+        else:
+            continue
         calcified = bool(rng.random() < 0.5)
+        hu = rng.uniform(650.0, 1200.0) if calcified else rng.uniform(30.0, 130.0)
         out.append(Stenosis(vessel.name, float(center), float(length), float(rng.uniform(0.3, 0.9)),
-                            calcified, float(rng.uniform(650.0, 1200.0) if calcified else rng.uniform(30.0, 130.0))))
+                            calcified, float(hu)))
     return tuple(out)
 
 

@@ -27,7 +27,7 @@ SAC_FIT_DIRECTIONS = 2000
 SAC_RIDGE = 1e-4
 SAC_ENVELOPE_ITERATIONS = 30
 SAC_MIN_FAT_MM = 1.5
-GREAT_VESSEL_INSIDE_SAC_MM = 25.0                  # aorta/pulmonary trunk inside the sac before they leave it
+GREAT_VESSEL_INSIDE_SAC_MM = 10.0                  # aorta/pulmonary trunk inside the sac before they leave it
 
 
 @dataclass(frozen=True)
@@ -151,8 +151,8 @@ def build_heart(p: HeartParams) -> Heart:
 
     # Atria sit beyond the valve plane: the LA behind the LV, the RA to the right of it.
     r_at = p.atrium_radius_mm
-    la_center = base_point - (0.8 * r_at) * e1 - 0.25 * b * e2 - 0.3 * b * e3
-    ra_center = base_point - (0.8 * r_at) * e1 + (1.1 * b + 18.0) * e2 - 0.1 * b * e3
+    la_center = base_point - (0.55 * r_at) * e1 - 0.25 * b * e2 - 0.3 * b * e3
+    ra_center = base_point - (0.55 * r_at) * e1 + (1.1 * b + 18.0) * e2 - 0.1 * b * e3
     la_blood = Ellipsoid(la_center, p.lv_frame, np.array([0.8, 1.1, 0.9]) * r_at)
     ra_blood = Ellipsoid(ra_center, p.lv_frame, np.array([0.8, 0.9, 1.05]) * r_at)
     la_outer = Offset(la_blood, p.atrial_wall_mm)

@@ -120,10 +120,12 @@ class Phantom:
             return self.sac()
         if name == "lv_cavity":
             return h.lv_cavity
+        lumen = shapes.Union(tuple(v.lumen() for v in self.vessels))
         if name == "lv_myocardium":
-            return shapes.Difference(h.lv_outer, h.lv_cavity)
+            # where a coronary brushes the epicardium the lumen wins (it is painted last)
+            return shapes.Difference(shapes.Difference(h.lv_outer, h.lv_cavity), lumen)
         if name == "lumen":
-            return shapes.Union(tuple(v.lumen() for v in self.vessels))
+            return lumen
         raise ValueError(f"unknown structure {name!r}; expected one of {MASK_STRUCTURES}")
 
     def inside(self, name: str, points_mm: np.ndarray) -> np.ndarray:

@@ -163,6 +163,15 @@ def render(ph: Phantom, grid: ct.Grid, scan: ScanParams, rng: np.random.Generato
     return ct.to_hu_int16(image), {name: exact[name] for name in structures if exact[name].any()}
 
 
+def draw_landmarks(ph: Phantom, rng: np.random.Generator) -> dict[str, np.ndarray]:
+    """The seeds a person would click: the sac and LV centres, each off by a few mm.
+
+    The offset is Gaussian (LANDMARK_JITTER_MM per axis) and at most LANDMARK_JITTER_MAX_MM long.
+    """
+    return {"pericardium_center": ph.sac_center_mm + _jitter(rng),
+            "lv_center": ph.heart.lv_center_mm + _jitter(rng)}
+
+
 def _jitter(rng: np.random.Generator) -> np.ndarray:
     offset = rng.normal(0.0, LANDMARK_JITTER_MM, 3)
     norm = np.linalg.norm(offset)
@@ -195,8 +204,7 @@ def heart_subject(ph: Phantom, rng: np.random.Generator,
     scan = draw_scan("heart", rng, spacing_mm)
     grid = heart_grid(ph, scan, rng)
     image, masks = render(ph, grid, scan, rng, ("pericardium", "lv_cavity", "lv_myocardium", "lumen"))
-    landmarks = {"pericardium_center": ph.sac_center_mm + _jitter(rng),
-                 "lv_center": ph.heart.lv_center_mm + _jitter(rng)}
+    landmarks = draw_landmarks(ph, rng)
     subject = io.Subject(image.astype(np.float32), grid.affine, masks, landmarks,
                          _clip_centerlines(ph.vessels, grid))
     return subject, scan
