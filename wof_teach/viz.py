@@ -231,3 +231,134 @@ class SubdivisionCounter(anywidget.AnyWidget):
     export default { render };
     """
     level = traitlets.Int(2).tag(sync=True)
+
+
+SLICE_VIEW_MAX_VOXELS = 110          # per axis: keeps an inlined volume near 1 MB on a page
+MASK_COLORS = {"pericardium": "#f5c400", "lv_cavity": "#e8384f", "lv_myocardium": "#1fb5c9",
+               "lumen": "#c84bd6"}
+
+
+class SliceViewer(anywidget.AnyWidget):
+    """Slices of a CT volume with window/level, a slice slider and mask outlines.
+
+    Everything is drawn in the browser from a copy of the volume kept in the widget, so the
+    sliders work on the built site with no kernel. Build it with :func:`slice_viewer`.
+    """
+
+    _esm = r"""
+    function render({ model, el }) {
+      const shape = model.get("shape"), spacing = model.get("spacing_mm");
+      const names = model.get("mask_names"), colors = model.get("mask_colors");
+      const dv = model.get("volume");
+      const vol = new Int16Array(dv.buffer.slice(dv.byteOffset, dv.byteOffset + dv.byteLength));
+      const mv = model.get("labels");
+      const lab = new Uint8Array(mv.buffer.slice(mv.byteOffset, mv.byteOffset + mv.byteLength));
+      const [I, J, K] = shape;
+      const at = (i, j, k) => (i * J + j) * K + k;
+      const ui = document.createElement("div");
+      ui.className = "wof-slice-viewer";
+      ui.style.fontFamily = "sans-serif"; ui.style.fontSize = "13px";
+      const canvas = document.createElement("canvas");
+      canvas.style.imageRendering = "pixelated"; canvas.style.border = "1px solid #ccc";
+      const row = (label, input) => { const d = document.createElement("label");
+        d.style.marginRight = "1em"; d.append(label + " ", input); return d; };
+      const slider = (min, max, value, step) => Object.assign(document.createElement("input"),
+        { type: "range", min, max, value, step: step || 1 });
+      const axis = document.createElement("select");
+      ["I", "J", "K"].forEach((a, n) => axis.append(new Option(`axis ${a}`, n)));
+      axis.value = model.get("axis");
+      const index = slider(0, shape[model.get("axis")] - 1, model.get("index"));
+      const win = slider(1, 2000, model.get("window_hu"), 10);
+      const lev = slider(-1000, 1000, model.get("level_hu"), 10);
+      const show = Object.assign(document.createElement("input"), { type: "checkbox", checked: true });
+      const readout = document.createElement("div");
+      const controls = document.createElement("div");
+      controls.append(row("", axis), row("slice", index), row("window", win), row("level", lev),
+                      row("masks", show));
+      const legend = document.createElement("div");
+      names.forEach((n, b) => { const s = document.createElement("span");
+        s.textContent = "\u25A0 " + n + "  "; s.style.color = colors[b]; legend.append(s); });
+      const hex = (c) => [1, 3, 5].map((o) => parseInt(c.slice(o, o + 2), 16));
+      const rgb = colors.map(hex);
+      function draw() {
+        const a = Number(axis.value), s = Math.min(Number(index.value), shape[a] - 1);
+        const dims = [0, 1, 2].filter((d) => d !== a);           // rows = first, columns = second
+        const [H, W] = [shape[dims[1]], shape[dims[0]]];
+        canvas.width = W; canvas.height = H;
+        const sx = spacing[dims[0]], sy = spacing[dims[1]], scale = 4 / Math.min(sx, sy);
+        canvas.style.width = `${Math.round(W * sx * scale / 1.6)}px`;
+        canvas.style.height = `${Math.round(H * sy * scale / 1.6)}px`;
+        const ctx = canvas.getContext("2d"), img = ctx.createImageData(W, H);
+        const lo = Number(lev.value) - Number(win.value) / 2, w = Number(win.value);
+        const pick = (u, v) => { const ijk = [0, 0, 0]; ijk[a] = s; ijk[dims[0]] = u; ijk[dims[1]] = v;
+          return at(ijk[0], ijk[1], ijk[2]); };
+        for (let v = 0; v < H; v++) for (let u = 0; u < W; u++) {
+          const n = pick(u, H - 1 - v), p = 4 * (v * W + u);
+          let g = Math.max(0, Math.min(255, 255 * (vol[n] - lo) / w));
+          let r = g, gg = g, b = g;
+          if (show.checked && lab[n]) {
+            for (let bit = 0; bit < names.length; bit++) if (lab[n] & (1 << bit)) {
+              const edge = [[1, 0], [-1, 0], [0, 1], [0, -1]].some(([du, dv]) => {
+                const uu = u + du, vv = H - 1 - v + dv;
+                return uu < 0 || vv < 0 || uu >= W || vv >= H || !(lab[pick(uu, vv)] & (1 << bit)); });
+              if (edge) { [r, gg, b] = rgb[bit]; }
+            }
+          }
+          img.data[p] = r; img.data[p + 1] = gg; img.data[p + 2] = b; img.data[p + 3] = 255;
+        }
+        ctx.putImageData(img, 0, 0);
+        readout.textContent = `axis ${"IJK"[a]}, slice ${s} of ${shape[a] - 1}; ` +
+          `window ${win.value} HU, level ${lev.value} HU`;
+      }
+      axis.addEventListener("change", () => { index.max = shape[Number(axis.value)] - 1;
+        index.value = Math.floor(shape[Number(axis.value)] / 2); model.set("axis", Number(axis.value));
+        model.save_changes(); draw(); });
+      [index, win, lev, show].forEach((c) => c.addEventListener("input", () => {
+        model.set("index", Number(index.value)); model.set("window_hu", Number(win.value));
+        model.set("level_hu", Number(lev.value)); model.save_changes(); draw(); }));
+      ui.append(controls, canvas, legend, readout);
+      el.append(ui);
+      draw();
+    }
+    export default { render };
+    """
+    volume = traitlets.Bytes().tag(sync=True)
+    labels = traitlets.Bytes().tag(sync=True)
+    shape = traitlets.List(traitlets.Int()).tag(sync=True)
+    spacing_mm = traitlets.List(traitlets.Float()).tag(sync=True)
+    mask_names = traitlets.List(traitlets.Unicode()).tag(sync=True)
+    mask_colors = traitlets.List(traitlets.Unicode()).tag(sync=True)
+    axis = traitlets.Int(2).tag(sync=True)
+    index = traitlets.Int(0).tag(sync=True)
+    window_hu = traitlets.Int(800).tag(sync=True)
+    level_hu = traitlets.Int(150).tag(sync=True)
+
+
+def slice_viewer(image_hu: np.ndarray, spacing_mm: Any, masks: dict[str, np.ndarray] | None = None,
+                 *, window_hu: int = 800, level_hu: int = 150, axis: int = 2) -> SliceViewer:
+    """A :class:`SliceViewer` of a CT volume, subsampled to at most SLICE_VIEW_MAX_VOXELS per axis.
+
+    Args:
+        image_hu: (I, J, K) HU in voxel order (any affine; slices are along voxel axes).
+        spacing_mm: (3,) voxel size, mm, so slices are drawn with the right aspect.
+        masks: {structure: (I, J, K) bool} outlined in colour (at most 8).
+        window_hu, level_hu: the starting grey-scale window (800/150 suits CCTA).
+        axis: the voxel axis to slice across first.
+    """
+    image_hu = _as_numpy(image_hu)
+    step = max(1, int(np.ceil(max(image_hu.shape) / SLICE_VIEW_MAX_VOXELS)))
+    vol = np.ascontiguousarray(np.clip(image_hu[::step, ::step, ::step], -1024, 3071).astype("<i2"))
+    masks = masks or {}
+    if len(masks) > 8:
+        raise ValueError(f"slice_viewer shows at most 8 masks, got {len(masks)}")
+    labels = np.zeros(vol.shape, dtype=np.uint8)
+    for bit, (name, mask) in enumerate(masks.items()):
+        mask = _as_numpy(mask)
+        if mask.shape != image_hu.shape:
+            raise ValueError(f"mask {name!r} has shape {mask.shape}, the image {image_hu.shape}")
+        labels |= (mask[::step, ::step, ::step].astype(np.uint8) << bit)
+    names = list(masks)
+    return SliceViewer(volume=vol.tobytes(), labels=np.ascontiguousarray(labels).tobytes(),
+                       shape=list(vol.shape), spacing_mm=[float(s) * step for s in np.ravel(spacing_mm)],
+                       mask_names=names, mask_colors=[MASK_COLORS.get(n, "#33cc33") for n in names],
+                       axis=axis, index=vol.shape[axis] // 2, window_hu=window_hu, level_hu=level_hu)
