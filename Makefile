@@ -66,7 +66,7 @@ book: setup
 # --- tests ----------------------------------------------------------------------------------
 unit: setup
 	@echo "==> [test] unit tests (pytest -n 2)"
-	@$(BOOK_ENV) $(PY) -m pytest -n 2 -q tests
+	@$(BOOK_ENV) $(PY) -m pytest -n 2 --dist loadfile -q tests
 
 browser: .chromium
 	@echo "==> [test] built pages in headless Chromium"

@@ -23,6 +23,8 @@ CLEARANCE_MM = 1.2            # fat between the vessel wall and the nearest cham
 VESSEL_WALL_MM = 0.5
 DISTAL_RADIUS_MM = 0.8
 STENOSIS_ATTEMPTS = 20
+CALCIFIED_PLAQUE_HU = (650.0, 1200.0)
+SOFT_PLAQUE_HU = (30.0, 130.0)
 PUSH_MAX_MM = 30.0
 PUSH_STEP_MM = 0.25
 PUSH_ROUNDS = 3
@@ -251,22 +253,36 @@ def draw_stenoses(vessels: tuple[Vessel, ...], rng: np.random.Generator) -> tupl
         else:
             continue
         calcified = bool(rng.random() < 0.5)
-        hu = rng.uniform(650.0, 1200.0) if calcified else rng.uniform(30.0, 130.0)
+        hu = rng.uniform(*CALCIFIED_PLAQUE_HU) if calcified else rng.uniform(*SOFT_PLAQUE_HU)
         out.append(Stenosis(vessel.name, float(center), float(length), float(rng.uniform(0.3, 0.9)),
                             calcified, float(hu)))
     return tuple(out)
 
 
+def stenosis_profile(arc_mm: np.ndarray, center_mm: float, length_mm: float, severity: float) -> np.ndarray:
+    """Lumen radius factor along a vessel for one stenosis: 1 - severity * cos^2 bump.
+
+    Args:
+        arc_mm: (N,) arc length of each centerline point from the vessel's start, mm.
+        center_mm: arc length of the narrowest point, mm.
+        length_mm: total length of the narrowing, mm (the factor is 1 outside it).
+        severity: diameter reduction at the centre, 0..1 (0.7 = a 70 % stenosis).
+
+    Returns:
+        (N,) factors in [1 - severity, 1].
+    """
+    u = (np.asarray(arc_mm) - center_mm) / (length_mm / 2)                  # (N,) -1..1 inside
+    bump = np.where(np.abs(u) < 1.0, np.cos(0.5 * np.pi * u) ** 2, 0.0)
+    return 1.0 - severity * bump
+
+
 def apply_stenoses(vessels: tuple[Vessel, ...], stenoses: tuple[Stenosis, ...]) -> tuple[Vessel, ...]:
-    """Narrow each vessel's lumen with a smooth cos^2 profile at every stenosis on it."""
+    """Narrow each vessel's lumen by the stenosis_profile of every stenosis on it."""
     out = []
     for v in vessels:
         factor = np.ones(len(v.points_mm))
         for st in stenoses:
-            if st.vessel != v.name:
-                continue
-            u = (v.arc_mm - st.center_mm) / (st.length_mm / 2)                # (N,) -1..1 inside
-            bump = np.where(np.abs(u) < 1.0, np.cos(0.5 * np.pi * u) ** 2, 0.0)
-            factor = np.minimum(factor, 1.0 - st.severity * bump)
+            if st.vessel == v.name:
+                factor = np.minimum(factor, stenosis_profile(v.arc_mm, st.center_mm, st.length_mm, st.severity))
         out.append(Vessel(v.name, v.points_mm, v.healthy_radii_mm, v.healthy_radii_mm * factor))
     return tuple(out)

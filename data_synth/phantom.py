@@ -4,19 +4,7 @@ Chapter "Synthetic CCTA". World mm, RAS+. `Phantom.draw(seed)` fixes everything;
 returns the exact implicit shape of a structure, so masks and reference radii can be computed at
 any resolution; `to_dict`/`from_dict` store exactly what is needed to rebuild it (truth/phantom.json).
 
-Intensities (Hounsfield units), drawn per phantom within these ranges:
-
-| tissue | HU | source |
-|---|---|---|
-| contrast blood, left heart and aorta | 300-500 | Arcadi et al., Acta Biomed; Kawaguchi et al., Circ J 2014 (aorta 458, LAD 444) |
-| right heart | 0.55-0.9 of the left | saline-chaser protocols dilute the right heart |
-| myocardium | 80-150 | 320-slice CT perfusion studies (80-105); the task range is wider |
-| epicardial and mediastinal fat | -110 to -80 | Monti et al., J Clin Med 2021 (median about -80) |
-| pericardium | 20-60 | fibrous tissue, 1.8 +- 0.5 mm thick (Delille et al., Eur Radiol 1999) |
-| lung | -870 to -820 | J Comput Assist Tomogr 1979 (-700 to -860) |
-| chest wall muscle | 40-60 | soft tissue |
-| calcified plaque | 650-1200 | Agatston 1990 (>= 130, true density higher) |
-| non-calcified plaque | 30-130 | Pohle et al., Atherosclerosis 2007 |
+Intensities (Hounsfield units) are drawn per phantom within TISSUE_RANGES, each with its source.
 """
 
 from __future__ import annotations
@@ -31,13 +19,27 @@ from data_synth.heart import HeartParams
 from data_synth.shapes import Ellipsoid, Shape
 
 AIR_HU = -1000.0
+
+# field of Tissues -> (what it is, low, high, source). Drawn uniformly, in this order.
+TISSUE_RANGES: dict[str, tuple[str, float, float, str]] = {
+    "lv_blood": ("contrast blood, left heart, aorta and coronaries (HU)", 300.0, 500.0,
+                 "Arcadi et al., Acta Biomed; Kawaguchi et al., Circ J 2014 (aorta 458, LAD 444)"),
+    "rv_fraction": ("right heart blood, as a fraction of the left", 0.55, 0.9,
+                    "saline-chaser protocols dilute the right heart"),
+    "myocardium": ("myocardium (HU)", 80.0, 150.0, "320-slice CT perfusion studies (80-105)"),
+    "fat": ("epicardial and mediastinal fat (HU)", -110.0, -80.0, "Monti et al., J Clin Med 2021"),
+    "pericardium": ("pericardium, 1.8 +- 0.5 mm thick (HU)", 20.0, 60.0, "Delille et al., Eur Radiol 1999"),
+    "lung": ("lung (HU)", -870.0, -820.0, "J Comput Assist Tomogr 1979 (-700 to -860)"),
+    "muscle": ("chest wall muscle, vessel walls (HU)", 40.0, 60.0, "soft tissue"),
+    "vessel_wall": ("coronary wall (HU)", 30.0, 60.0, "soft tissue"),
+}
 MASK_STRUCTURES = ("pericardium", "lv_cavity", "lv_myocardium", "lumen")
 FORMAT_VERSION = 1
 
 
 @dataclass(frozen=True)
 class Tissues:
-    """HU of every tissue in one phantom (ranges in the module docstring)."""
+    """HU of every tissue in one phantom (ranges and sources in TISSUE_RANGES)."""
 
     lv_blood: float
     rv_blood: float
@@ -97,11 +99,9 @@ class Phantom:
         sac_center = _centroid(h.intrapericardial_solids(), params.lv_center_mm, rng)
         sac = heart.fit_sac(solids, sac_center, params.fat_margin_mm)
         calcium = _draw_calcium(vessels, rng)
-        lv = rng.uniform(300.0, 500.0)
-        tissues = Tissues(lv_blood=lv, rv_blood=lv * rng.uniform(0.55, 0.9),
-                          myocardium=rng.uniform(80.0, 150.0), fat=rng.uniform(-110.0, -80.0),
-                          pericardium=rng.uniform(20.0, 60.0), lung=rng.uniform(-870.0, -820.0),
-                          muscle=rng.uniform(40.0, 60.0), vessel_wall=rng.uniform(30.0, 60.0))
+        drawn = {name: rng.uniform(lo, hi) for name, (_, lo, hi, _) in TISSUE_RANGES.items()}
+        drawn["rv_blood"] = drawn["lv_blood"] * drawn.pop("rv_fraction")
+        tissues = Tissues(**drawn)
         thorax = _draw_thorax(sac, rng)
         return Phantom(seed, params, sac.center_mm, sac.coeffs_mm, vessels, stenoses, calcium,
                        thorax, tissues)
@@ -242,3 +242,12 @@ def _draw_thorax(sac: shapes.StarShape, rng: np.random.Generator) -> Thorax:
 
 def calcium_shape(spot: CalciumSpot) -> Ellipsoid:
     return Ellipsoid(spot.center_mm, np.eye(3), np.full(3, spot.radius_mm))
+
+
+def _tissue_table() -> tuple[tuple[str, float, float, str], ...]:
+    plaque = (("calcified plaque (HU)", *coronary.CALCIFIED_PLAQUE_HU, "Agatston 1990: >= 130; true density higher"),
+              ("non-calcified plaque (HU)", *coronary.SOFT_PLAQUE_HU, "Pohle et al., Atherosclerosis 2007"))
+    return tuple(TISSUE_RANGES.values()) + plaque
+
+
+TISSUE_TABLE = _tissue_table()     # (what, low, high, source) for every drawn intensity

@@ -223,3 +223,9 @@ def coronary_subject(ph: Phantom, rng: np.random.Generator,
     image, masks = render(ph, grid, scan, rng, ("lumen",))
     subject = io.Subject(image.astype(np.float32), grid.affine, masks, {}, _clip_centerlines(ph.vessels, grid))
     return subject, scan
+
+
+def exact_mask(ph: Phantom, structure: str, grid: ct.Grid) -> np.ndarray:
+    """(I, J, K) bool: the phantom's exact inside test for `structure` at every voxel centre."""
+    lo, hi = np.zeros(3, dtype=int), np.array(grid.shape)
+    return ph.inside(structure, grid.centers_mm(lo, hi)).reshape(grid.shape)

@@ -43,36 +43,51 @@ def _not_blank(png: bytes) -> tuple[float, float]:
 
 
 @pytest.fixture(scope="module")
-def intro_page():
-    """The intro page, reached through the built index.html, with its console and requests logged."""
+def browser():
+    """One headless Chromium for every page of this module (Playwright allows one sync session)."""
     chromium = shutil.which("chromium")
     if chromium is None:
         pytest.fail("chromium is not installed: `make test` installs it (apt-get install chromium)")
-    index = HTML / "index.html"
-    if not index.exists():
-        pytest.fail(f"{index} is missing: build the book first (`make book`)")
     SHOTS.mkdir(parents=True, exist_ok=True)
-
-    log = {"console": [], "page_errors": [], "remote": [], "failed": []}
     with sync_api.sync_playwright() as p:
         browser = p.chromium.launch(executable_path=chromium, args=CHROMIUM_ARGS, headless=True)
-        page = browser.new_page(viewport={"width": 1280, "height": 1000})
-        page.on("console", lambda m: log["console"].append((m.type, m.text, m.location.get("url", ""))))
-        page.on("pageerror", lambda e: log["page_errors"].append(str(e)))
-        page.on("requestfailed", lambda r: log["failed"].append(r.url))
-        page.on("request", lambda r: None if r.url.startswith(LOCAL_SCHEMES) else log["remote"].append(r.url))
-        page.goto(index.as_uri(), wait_until="load", timeout=PAGE_TIMEOUT_MS)
-        page.wait_for_url("**/book/intro.html", timeout=PAGE_TIMEOUT_MS)
-        page.wait_for_load_state("load")
-        page.wait_for_selector("mjx-container svg", state="attached", timeout=PAGE_TIMEOUT_MS)
-        page.wait_for_selector(".wof-subdivision-counter input", timeout=PAGE_TIMEOUT_MS)
-        frame_el = page.wait_for_selector("iframe.wof-view-3d", timeout=PAGE_TIMEOUT_MS)
-        frame = frame_el.content_frame()
-        frame.wait_for_selector("canvas", state="attached", timeout=PAGE_TIMEOUT_MS)
-        page.wait_for_timeout(2000)  # let vtk.js draw its first frame
-        page.screenshot(path=str(SHOTS / "intro_full.png"), full_page=True)
-        yield page, frame_el, frame, log
+        yield browser
         browser.close()
+
+
+def _open(browser, url: str) -> tuple:
+    """A new page at `url`, logging console messages, script errors and every request."""
+    log = {"console": [], "page_errors": [], "remote": [], "failed": []}
+    page = browser.new_page(viewport={"width": 1280, "height": 1000})
+    page.on("console", lambda m: log["console"].append((m.type, m.text, m.location.get("url", ""))))
+    page.on("pageerror", lambda e: log["page_errors"].append(str(e)))
+    page.on("requestfailed", lambda r: log["failed"].append(r.url))
+    page.on("request", lambda r: None if r.url.startswith(LOCAL_SCHEMES) else log["remote"].append(r.url))
+    page.goto(url, wait_until="load", timeout=PAGE_TIMEOUT_MS)
+    return page, log
+
+
+def _built(path: Path) -> Path:
+    if not path.exists():
+        pytest.fail(f"{path} is missing: build the book first (`make book`)")
+    return path
+
+
+@pytest.fixture(scope="module")
+def intro_page(browser):
+    """The intro page, reached through the built index.html."""
+    page, log = _open(browser, _built(HTML / "index.html").as_uri())
+    page.wait_for_url("**/book/intro.html", timeout=PAGE_TIMEOUT_MS)
+    page.wait_for_load_state("load")
+    page.wait_for_selector("mjx-container svg", state="attached", timeout=PAGE_TIMEOUT_MS)
+    page.wait_for_selector(".wof-subdivision-counter input", timeout=PAGE_TIMEOUT_MS)
+    frame_el = page.wait_for_selector("iframe.wof-view-3d", timeout=PAGE_TIMEOUT_MS)
+    frame = frame_el.content_frame()
+    frame.wait_for_selector("canvas", state="attached", timeout=PAGE_TIMEOUT_MS)
+    page.wait_for_timeout(2000)  # let vtk.js draw its first frame
+    page.screenshot(path=str(SHOTS / "intro_full.png"), full_page=True)
+    yield page, frame_el, frame, log
+    page.close()
 
 
 def test_intro_page_needs_nothing_from_the_network(intro_page):
@@ -133,3 +148,37 @@ def test_widget_slider_updates_in_the_page(intro_page):
     slider.fill("6")  # range inputs take fill() as a value change
     slider.dispatch_event("input")
     assert "level 6: V = 40962, E = 122880, F = 81920" in counter.inner_text()
+
+
+@pytest.fixture(scope="module")
+def synth_page(browser):
+    """The "Synthetic CCTA" chapter with its slice viewer, opened from disk."""
+    page, log = _open(browser, _built(HTML / "book" / "01_synthetic_ccta.html").as_uri())
+    page.wait_for_selector(".wof-slice-viewer canvas", timeout=PAGE_TIMEOUT_MS)
+    page.wait_for_selector("iframe.wof-view-3d", timeout=PAGE_TIMEOUT_MS)
+    page.wait_for_timeout(1500)
+    page.screenshot(path=str(SHOTS / "synth_full.png"), full_page=True)
+    yield page, log
+    page.close()
+
+
+def test_synth_chapter_loads_offline_without_errors(synth_page):
+    _, log = synth_page
+    assert log["remote"] == [] and log["failed"] == [], (log["remote"], log["failed"])
+    assert log["page_errors"] == [], log["page_errors"]
+    assert [c for c in log["console"] if c[0] == "error"] == []
+
+
+def test_slice_viewer_draws_and_follows_its_sliders(synth_page):
+    page, _ = synth_page
+    viewer = page.locator(".wof-slice-viewer").first
+    canvas = viewer.locator("canvas")
+    before = canvas.screenshot(path=str(SHOTS / "synth_slices.png"))
+    std, ink = _not_blank(before)
+    assert std > 0.05 and ink > 0.2, f"slice looks empty (std {std:.3f}, ink {ink:.3f})"
+    slider = viewer.locator("input[type=range]").first          # the slice index
+    slider.fill("5")
+    slider.dispatch_event("input")
+    after = canvas.screenshot(path=str(SHOTS / "synth_slices_moved.png"))
+    assert "slice 5 of" in viewer.inner_text()
+    assert np.abs(_pixels(after) - _pixels(before)).max() > 0.1, "moving the slider did not redraw"

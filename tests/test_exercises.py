@@ -62,3 +62,20 @@ def test_a_crash_in_the_readers_code_is_reported_not_raised():
 def test_nan_answers_are_flagged():
     result = exercises.check_ray_sphere_radius(lambda s, d, c, r: np.full(len(d), np.nan))
     assert "NaN or inf" in result.hint
+
+
+def test_stenosis_checker_accepts_the_cos2_profile():
+    def profile(arc_mm, center_mm, length_mm, severity):
+        u = (arc_mm - center_mm) / (length_mm / 2)
+        return 1 - severity * np.where(np.abs(u) < 1, np.cos(np.pi * u / 2) ** 2, 0.0)
+
+    assert exercises.check_stenosis_profile(profile)
+
+
+def test_stenosis_checker_catches_radius_instead_of_factor():
+    def wrong(arc_mm, center_mm, length_mm, severity):
+        u = (arc_mm - center_mm) / length_mm               # forgot the / 2: twice as long
+        return 1 - severity * np.where(np.abs(u) < 1, np.cos(np.pi * u / 2) ** 2, 0.0)
+
+    result = exercises.check_stenosis_profile(wrong)
+    assert not result and "half-way up the shoulder" in result.hint

@@ -124,3 +124,28 @@ def check_ray_sphere_radius(fn: Callable[..., Any]) -> CheckResult:
              "Handle all R rays at once: directions is (R, 3), the answer (R,)."),
     ]
     return run_cases("ray_sphere_radius", fn, cases)
+
+
+# --- Synthetic CCTA: a stenosis as a smooth narrowing of the lumen ----------------------------
+
+def check_stenosis_profile(fn: Callable[..., Any]) -> CheckResult:
+    """Check ``fn(arc_mm (N,), center_mm, length_mm, severity) -> (N,) radius factor``.
+
+    The reference is data_synth.coronary.stenosis_profile: 1 - severity * cos^2(pi u / 2) with
+    u = (arc - center) / (length / 2) inside the narrowing and 1 outside.
+    """
+    from data_synth.coronary import stenosis_profile
+
+    arc = np.linspace(0.0, 40.0, 401)                                    # 0.1 mm steps
+    cases = [
+        Case("no narrowing far away", (np.array([0.0, 5.0, 35.0]), 20.0, 8.0, 0.7), np.ones(3),
+             "Outside center +- length / 2 the lumen keeps its full radius (factor 1)."),
+        Case("70 % at the centre", (np.array([20.0]), 20.0, 8.0, 0.7), np.array([0.3]),
+             "A 70 % diameter stenosis leaves 1 - 0.7 = 0.3 of the radius at its narrowest point."),
+        Case("half-way up the shoulder", (np.array([18.0, 22.0]), 20.0, 8.0, 0.7),
+             np.array([1 - 0.7 * 0.5, 1 - 0.7 * 0.5]),
+             "Half-way between the centre and the end, cos^2(pi/4) = 0.5 of the severity remains."),
+        Case("whole vessel", (arc, 12.5, 6.0, 0.55), stenosis_profile(arc, 12.5, 6.0, 0.55),
+             "Work on the whole (N,) array at once; use np.where for inside/outside."),
+    ]
+    return run_cases("stenosis_profile", fn, cases)

@@ -246,6 +246,7 @@ class SliceViewer(anywidget.AnyWidget):
     """
 
     _esm = r"""
+    const VIEW_PX = 440;
     function render({ model, el }) {
       const shape = model.get("shape"), spacing = model.get("spacing_mm");
       const names = model.get("mask_names"), colors = model.get("mask_colors");
@@ -268,7 +269,7 @@ class SliceViewer(anywidget.AnyWidget):
       ["I", "J", "K"].forEach((a, n) => axis.append(new Option(`axis ${a}`, n)));
       axis.value = model.get("axis");
       const index = slider(0, shape[model.get("axis")] - 1, model.get("index"));
-      const win = slider(1, 2000, model.get("window_hu"), 10);
+      const win = slider(10, 2000, model.get("window_hu"), 10);
       const lev = slider(-1000, 1000, model.get("level_hu"), 10);
       const show = Object.assign(document.createElement("input"), { type: "checkbox", checked: true });
       const readout = document.createElement("div");
@@ -285,9 +286,10 @@ class SliceViewer(anywidget.AnyWidget):
         const dims = [0, 1, 2].filter((d) => d !== a);           // rows = first, columns = second
         const [H, W] = [shape[dims[1]], shape[dims[0]]];
         canvas.width = W; canvas.height = H;
-        const sx = spacing[dims[0]], sy = spacing[dims[1]], scale = 4 / Math.min(sx, sy);
-        canvas.style.width = `${Math.round(W * sx * scale / 1.6)}px`;
-        canvas.style.height = `${Math.round(H * sy * scale / 1.6)}px`;
+        const sx = spacing[dims[0]], sy = spacing[dims[1]];
+        const px_per_mm = VIEW_PX / Math.max(W * sx, H * sy);   // true aspect, fixed size
+        canvas.style.width = `${Math.round(W * sx * px_per_mm)}px`;
+        canvas.style.height = `${Math.round(H * sy * px_per_mm)}px`;
         const ctx = canvas.getContext("2d"), img = ctx.createImageData(W, H);
         const lo = Number(lev.value) - Number(win.value) / 2, w = Number(win.value);
         const pick = (u, v) => { const ijk = [0, 0, 0]; ijk[a] = s; ijk[dims[0]] = u; ijk[dims[1]] = v;
@@ -362,3 +364,70 @@ def slice_viewer(image_hu: np.ndarray, spacing_mm: Any, masks: dict[str, np.ndar
                        shape=list(vol.shape), spacing_mm=[float(s) * step for s in np.ravel(spacing_mm)],
                        mask_names=names, mask_colors=[MASK_COLORS.get(n, "#33cc33") for n in names],
                        axis=axis, index=vol.shape[axis] // 2, window_hu=window_hu, level_hu=level_hu)
+
+
+def mid_slices(image_hu: np.ndarray, spacing_mm: Any, masks: dict[str, np.ndarray] | None = None,
+               *, window_hu: float = 800.0, level_hu: float = 150.0, title: str = ""):
+    """A matplotlib figure of the three middle slices along the voxel axes, masks outlined.
+
+    Args:
+        image_hu: (I, J, K) HU.
+        spacing_mm: (3,) voxel size, so each slice has its true aspect ratio.
+        masks: {structure: (I, J, K) bool}, drawn as coloured contours.
+        window_hu, level_hu: grey-scale window.
+
+    Returns:
+        the matplotlib Figure (a notebook displays it).
+    """
+    import matplotlib.pyplot as plt
+
+    image_hu = _as_numpy(image_hu)
+    spacing = np.ravel(spacing_mm).astype(float)
+    masks = masks or {}
+    fig, axes = plt.subplots(1, 3, figsize=(13, 4.4))
+    for a, ax in enumerate(axes):
+        mid = image_hu.shape[a] // 2
+        dims = [d for d in range(3) if d != a]
+        take = lambda vol: np.take(vol, mid, axis=a).T                  # rows = second remaining axis
+        extent = (0, image_hu.shape[dims[0]] * spacing[dims[0]], 0, image_hu.shape[dims[1]] * spacing[dims[1]])
+        ax.imshow(take(image_hu), cmap="gray", origin="lower", extent=extent,
+                  vmin=level_hu - window_hu / 2, vmax=level_hu + window_hu / 2)
+        for name, mask in masks.items():
+            sl = take(_as_numpy(mask)).astype(float)
+            if sl.any():
+                ax.contour(sl, levels=[0.5], colors=[MASK_COLORS.get(name, "#33cc33")], linewidths=1.0,
+                           extent=extent, origin="lower")
+        ax.set_title(f"middle slice across voxel axis {'IJK'[a]}")
+        ax.set_xlabel(f"axis {'IJK'[dims[0]]} (mm)")
+        ax.set_ylabel(f"axis {'IJK'[dims[1]]} (mm)")
+    handles = [plt.Line2D([], [], color=MASK_COLORS.get(n, "#33cc33"), label=n) for n in masks]
+    if handles:
+        fig.legend(handles=handles, loc="lower center", ncol=len(handles), frameon=False)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout(rect=(0, 0.06 if handles else 0, 1, 1))
+    return fig
+
+
+def structures_scene(meshes: dict[str, Any], tubes: dict[str, tuple[Any, Any]] | None = None,
+                     *, opacity: dict[str, float] | None = None,
+                     window_size: tuple[int, int] = WINDOW_SIZE) -> pv.Plotter:
+    """A plotter with named structures in their mask colours and vessels as tubes.
+
+    Args:
+        meshes: {structure: mesh as to_polydata takes it}.
+        tubes: {vessel name: (points (N, 3) mm, radii (N,) mm)} drawn as tubes of those radii.
+        opacity: {structure: 0..1}; default 1, except the pericardium at 0.25.
+    """
+    plotter = pv.Plotter(off_screen=True, window_size=window_size)
+    plotter.set_background(BACKGROUND)
+    alpha = {"pericardium": 0.25, **(opacity or {})}
+    for name, mesh in meshes.items():
+        plotter.add_mesh(to_polydata(mesh), color=MASK_COLORS.get(name, MESH_COLOR),
+                         opacity=alpha.get(name, 1.0), smooth_shading=True, label=name)
+    for name, (points, radii) in (tubes or {}).items():
+        line = pv.lines_from_points(_as_numpy(points).astype(np.float64))
+        line["radius_mm"] = _as_numpy(radii).astype(np.float64)
+        plotter.add_mesh(line.tube(scalars="radius_mm", absolute=True, n_sides=12),
+                         color=MASK_COLORS["lumen"], label=name)
+    return plotter
