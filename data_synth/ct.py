@@ -105,7 +105,7 @@ def paint(grid: Grid, layers: list[Layer], background_hu: float,
     """
     volume = np.full(grid.shape, background_hu, dtype=np.float32)
     masks = {name: np.zeros(grid.shape, dtype=bool) for name in keep}
-    ramp_mm = float(grid.spacing_mm.mean())
+    ramp_mm = float(grid.spacing_mm.max())       # one (longest) voxel edge of partial volume
     centers: dict[tuple, np.ndarray] = {}      # layers in the same box share one array of points
     for layer in layers:
         bounds = layer.bounds_mm if layer.bounds_mm is not None else shapes.bounds_of(layer.shape)

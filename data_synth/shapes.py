@@ -54,7 +54,8 @@ class Ellipsoid:
         k0 = np.sqrt(np.einsum("ni,ni->n", x, x))                                     # |q / a|
         y = x / self.semi_axes_mm
         k1 = np.sqrt(np.einsum("ni,ni->n", y, y))                                     # |q / a^2|
-        return k0 * (k0 - 1.0) / np.maximum(k1, EPS_MM)
+        # at the very centre k0 = k1 = 0; the estimate's limit there lies in [-max a, -min a]
+        return np.where(k1 > EPS_MM, k0 * (k0 - 1.0) / np.maximum(k1, EPS_MM), -self.semi_axes_mm.min())
 
     def bounds_mm(self) -> tuple[np.ndarray, np.ndarray]:
         """Exact axis-aligned world box of the ellipsoid."""

@@ -11,7 +11,7 @@ import pytest
 from data_synth import cohort, coronary, heart, render, shapes
 from data_synth.__main__ import main as data_synth_main
 from data_synth.phantom import MASK_STRUCTURES, Phantom
-from wof_teach import io
+from wof_teach import io, raycast
 
 N_SEEDS = 20
 RAY_STEP_MM = 0.25
@@ -28,17 +28,8 @@ def _fibonacci(n: int) -> np.ndarray:
 
 def _exit_radius(shape: shapes.Shape, origin: np.ndarray, directions: np.ndarray,
                  max_mm: float = 160.0) -> np.ndarray:
-    """Distance along each ray to the first inside -> outside crossing, bisected to 1e-6 mm."""
-    t = np.arange(RAY_STEP_MM, max_mm, RAY_STEP_MM)
-    pts = origin + t[None, :, None] * directions[:, None]
-    inside = shape.sdf(pts.reshape(-1, 3)).reshape(len(directions), -1) < 0
-    k = np.argmax(~inside, axis=1)                                  # first outside sample
-    lo, hi = t[np.maximum(k - 1, 0)], t[k]
-    for _ in range(30):
-        mid = 0.5 * (lo + hi)
-        ins = shape.sdf(origin + mid[:, None] * directions) < 0
-        lo, hi = np.where(ins, mid, lo), np.where(ins, hi, mid)
-    return 0.5 * (lo + hi)
+    """Distance along each ray to where it leaves `shape` (exact root finding)."""
+    return raycast.radii_from_implicit(shape.sdf, origin, directions, max_mm)
 
 
 # --- shapes: hand-checkable values -------------------------------------------------------------
@@ -314,3 +305,8 @@ def test_unknown_kind_is_a_clear_error():
 def test_truth_of_a_folder_without_truth_names_the_file(tmp_path):
     with pytest.raises(io.SubjectError, match=r"truth/phantom.json: missing"):
         cohort.load_truth(tmp_path)
+
+
+def test_ellipsoid_centre_is_inside():
+    ell = shapes.Ellipsoid(np.array([1.0, 2.0, 3.0]), np.eye(3), np.array([5.0, 4.0, 3.0]))
+    assert ell.sdf(np.array([[1.0, 2.0, 3.0]]))[0] < 0
