@@ -243,3 +243,14 @@ def test_nested_lv_radii_have_zero_thickness_through_the_valve_plane(heart_subje
     assert np.abs(m_inner.radii_mm.numpy() - inner).max() < half_voxel
     apical = ~through_base & (dirs @ phantom.heart.lv_frame[:, 0] > 0.3)
     assert np.abs(m_outer.radii_mm.numpy()[apical] - outer[apical]).max() < half_voxel
+
+
+def test_tube_rays_lie_in_each_ring_plane():
+    origins = torch.tensor([[0.0, 0.0, 0.0], [0.0, 0.0, 0.5]])
+    axes = torch.tensor([[[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]] * 2)
+    angles = torch.arange(4) * (torch.pi / 2)
+    o, d = raycast.tube_rays(origins, axes, angles)
+    assert o.shape == d.shape == (8, 3)
+    torch.testing.assert_close(d[:4], torch.tensor([[1.0, 0, 0], [0, 1.0, 0], [-1.0, 0, 0], [0, -1.0, 0]]),
+                               atol=1e-6, rtol=0)
+    torch.testing.assert_close(o[4:], origins[1].expand(4, 3))

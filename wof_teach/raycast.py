@@ -167,6 +167,23 @@ def sphere_rays(seed_mm: Tensor, directions: Tensor) -> tuple[Tensor, Tensor]:
     return seed.expand(len(directions), 3), directions
 
 
+def tube_rays(ring_origins_mm: Tensor, ring_axes: Tensor, angles_rad: Tensor) -> tuple[Tensor, Tensor]:
+    """Rays in the plane of each centerline ring, one per angle, ring-major order.
+
+    Args:
+        ring_origins_mm: (N, 3) ring centres on the centerline, world mm.
+        ring_axes: (N, 2, 3) two orthonormal in-plane axes (u, v) per ring (normal to the tangent).
+        angles_rad: (A,) angles; the ray at angle a points along cos(a) u + sin(a) v.
+
+    Returns:
+        origins (N * A, 3) and directions (N * A, 3), ray n * A + a for ring n and angle a.
+    """
+    cos, sin = torch.cos(angles_rad), torch.sin(angles_rad)                      # (A,)
+    dirs = cos[None, :, None] * ring_axes[:, None, 0] + sin[None, :, None] * ring_axes[:, None, 1]   # (N, A, 3)
+    origins = ring_origins_mm[:, None].expand_as(dirs)
+    return origins.reshape(-1, 3), dirs.reshape(-1, 3)
+
+
 # --- radii along rays ---------------------------------------------------------------------------
 
 def vertices_from_radii(origins: Tensor, directions: Tensor, radii_mm: Tensor) -> Tensor:
