@@ -14,6 +14,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy import interpolate, ndimage
 
 from data_synth import shapes
 from data_synth.heart import Heart
@@ -27,8 +28,11 @@ CALCIFIED_PLAQUE_HU = (650.0, 1200.0)
 SOFT_PLAQUE_HU = (30.0, 130.0)
 PUSH_MAX_MM = 30.0
 PUSH_STEP_MM = 0.25
-PUSH_ROUNDS = 3
-SMOOTH_POINTS = 5
+PUSH_WINDOW = 15            # guide points (about 1 mm apart) over which a push is spread
+PUSH_SIGMA = 4.0
+GUIDE_STEP_MM = 1.0
+GUIDE_SMOOTHING_POINTS = 11
+GUIDE_SMOOTHING_ROUNDS = 3
 
 
 @dataclass(frozen=True)
@@ -93,22 +97,46 @@ def _distance_to_solids(points_mm: np.ndarray, solids: tuple[shapes.Shape, ...])
     return np.min([s.sdf(points_mm) for s in solids], axis=0)
 
 
-def push_clear(points_mm: np.ndarray, normals: np.ndarray, solids: tuple[shapes.Shape, ...],
-               clearance_mm: np.ndarray) -> np.ndarray:
-    """Move each point outward along its normal until every solid is at least `clearance_mm` away.
+def push_distance_mm(points_mm: np.ndarray, normals: np.ndarray, solids: tuple[shapes.Shape, ...],
+                     clearance_mm: np.ndarray) -> np.ndarray:
+    """How far each point must move outward along its normal to be `clearance_mm` from every solid.
 
     Args:
-        points_mm: (M, 3) start positions (already clear of the surface they were built on).
+        points_mm: (M, 3) start positions.
         normals: (M, 3) unit directions to move along.
         solids: shapes to keep clear of.
         clearance_mm: (M,) wanted distance to the nearest solid, mm.
+
+    Returns:
+        (M,) distances, mm, in PUSH_STEP_MM steps (PUSH_MAX_MM where no step is clear).
     """
     c_mm = np.arange(0.0, PUSH_MAX_MM, PUSH_STEP_MM)                                  # (C,)
     trial = points_mm[:, None] + c_mm[None, :, None] * normals[:, None]               # (M, C, 3)
     gap = _distance_to_solids(trial.reshape(-1, 3), solids).reshape(len(points_mm), -1)
     ok = gap >= clearance_mm[:, None]
     k = np.where(ok.any(axis=1), np.argmax(ok, axis=1), len(c_mm) - 1)               # first clear step
-    return points_mm + c_mm[k][:, None] * normals
+    return c_mm[k]
+
+
+def smooth_push_mm(needed_mm: np.ndarray) -> np.ndarray:
+    """A smooth push profile close to what each point needs.
+
+    A running maximum widens every bump and a Gaussian rounds it off, so the curve bends gently
+    where a neighbouring chamber bulges towards it instead of kinking. At the top of a narrow
+    bump the push can fall a little short of the need, which eats into CLEARANCE_MM of fat but
+    keeps the lumen outside the chamber.
+    """
+    wide = ndimage.maximum_filter1d(needed_mm, size=PUSH_WINDOW, mode="nearest")
+    return ndimage.gaussian_filter1d(wide, sigma=PUSH_SIGMA, mode="nearest")
+
+
+def _spline_resample(points_mm: np.ndarray, step_mm: float = STEP_MM) -> np.ndarray:
+    """Points `step_mm` apart along a cubic spline through the guide points (no kinks at them)."""
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points_mm, axis=0), axis=1))])
+    keep = np.concatenate([[True], np.diff(arc) > 1e-9])                        # drop repeated points
+    spline = interpolate.make_interp_spline(arc[keep], points_mm[keep], k=3)
+    coarse = spline(np.linspace(0.0, arc[keep][-1], 10 * len(points_mm)))
+    return _resample(coarse, step_mm)
 
 
 def _on_ellipsoid(center_mm: np.ndarray, frame: np.ndarray, semi_axes_mm: np.ndarray,
@@ -132,20 +160,30 @@ def _on_ellipsoid(center_mm: np.ndarray, frame: np.ndarray, semi_axes_mm: np.nda
 
 def _finish(name: str, points_mm: np.ndarray, normals: np.ndarray, heart: Heart,
             r0_mm: float, r1_mm: float, pin_start: bool = False) -> Vessel:
-    """Smooth the guide, keep it clear of every chamber, resample densely, taper r0 -> r1.
+    """Lift the guide clear of every chamber with a smooth push, spline it, taper r0 -> r1.
 
     With `pin_start` the first point stays where it is (where the vessel leaves its parent).
     """
-    t = np.linspace(0.0, 1.0, len(points_mm))
+    # even 1 mm spacing first, so the smoothing window means the same length everywhere
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points_mm, axis=0), axis=1))])
+    s_mm = np.linspace(0.0, arc[-1], max(int(arc[-1] / GUIDE_STEP_MM), 2) + 1)
+    start = points_mm[0].copy()
+    points_mm = np.stack([np.interp(s_mm, arc, points_mm[:, k]) for k in range(3)], axis=1)
+    normals = np.stack([np.interp(s_mm, arc, normals[:, k]) for k in range(3)], axis=1)
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    t = s_mm / arc[-1]
     clear = r0_mm + (r1_mm - r0_mm) * t + VESSEL_WALL_MM + CLEARANCE_MM
-    pts = points_mm
-    for round_ in range(PUSH_ROUNDS + 1):
-        pts = push_clear(pts, normals, heart.solids(), clear)
+    guide = points_mm
+    for _ in range(GUIDE_SMOOTHING_ROUNDS):          # round off the turn where a branch begins
+        guide = _smooth(guide, GUIDE_SMOOTHING_POINTS)
+        normals = _smooth(normals, GUIDE_SMOOTHING_POINTS)   # pushes must not fold the curve back
+        normals = normals / np.linalg.norm(normals, axis=1, keepdims=True)
         if pin_start:
-            pts[0] = points_mm[0]
-        if round_ < PUSH_ROUNDS:
-            pts = _smooth(pts, SMOOTH_POINTS)
-    dense = _resample(pts)
+            guide[0] = start
+    push = smooth_push_mm(push_distance_mm(guide, normals, heart.solids(), clear))
+    if pin_start:
+        push[0] = 0.0
+    dense = _spline_resample(guide + push[:, None] * normals)
     healthy = np.linspace(r0_mm, r1_mm, len(dense))
     return Vessel(name, dense, healthy, healthy.copy())
 
@@ -210,8 +248,8 @@ def build_vessels(heart: Heart, rng: np.random.Generator) -> tuple[Vessel, ...]:
     lm_dir = lad_pts[0] - ostium_l
     lm_end = ostium_l + min(rng.uniform(9.0, 13.0), 0.6 * np.linalg.norm(lm_dir)) * lm_dir / np.linalg.norm(lm_dir)
     lm_guide = _resample(np.stack([ostium_l, lm_end]), 1.0)
-    lm_guide[1:] = push_clear(lm_guide[1:], np.repeat(side[None], len(lm_guide) - 1, 0),
-                              heart.solids(), np.full(len(lm_guide) - 1, r_lm + lift))
+    lm_guide[1:] += side * push_distance_mm(lm_guide[1:], np.repeat(side[None], len(lm_guide) - 1, 0),
+                                            heart.solids(), np.full(len(lm_guide) - 1, r_lm + lift))[:, None]
     lm_points = _resample(lm_guide)
     lm_radii = np.linspace(r_lm, r_lad, len(lm_points))
     lm = Vessel("LM", lm_points, lm_radii, lm_radii.copy())

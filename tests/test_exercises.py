@@ -79,3 +79,54 @@ def test_stenosis_checker_catches_radius_instead_of_factor():
 
     result = exercises.check_stenosis_profile(wrong)
     assert not result and "half-way up the shoulder" in result.hint
+
+
+def test_ray_points_checker_accepts_k_from_one():
+    import torch
+
+    def right(o, d, n, s):
+        return o[:, None] + s * torch.arange(1, n + 1, dtype=o.dtype)[None, :, None] * d[:, None]
+
+    assert exercises.check_ray_points(right)
+
+
+def test_ray_points_checker_catches_k_from_zero():
+    import torch
+
+    def from_zero(o, d, n, s):
+        return o[:, None] + s * torch.arange(0, n, dtype=o.dtype)[None, :, None] * d[:, None]
+
+    result = exercises.check_ray_points(from_zero)
+    assert not result and "k = 1..n_samples" in result.hint
+
+
+def test_ray_points_checker_names_swapped_axes():
+    import torch
+
+    def swapped(o, d, n, s):
+        pts = o[:, None] + s * torch.arange(1, n + 1, dtype=o.dtype)[None, :, None] * d[:, None]
+        return pts.transpose(0, 1)
+
+    result = exercises.check_ray_points(swapped)
+    assert not result and "expected shape (1, 3, 3), got (3, 1, 3)" in result.hint
+
+
+def test_subdivide_checker_accepts_the_library_step():
+    from wof_teach.priors import subdivide
+
+    assert exercises.check_subdivide(subdivide)
+
+
+def test_subdivide_checker_catches_unprojected_midpoints():
+    import torch
+    from wof_teach.priors import subdivide, unique_edges
+
+    def flat(v, f):
+        new_v, new_f = subdivide(v, f)
+        e = unique_edges(f)
+        new_v = new_v.clone()
+        new_v[len(v):] = 0.5 * (v[e[:, 0]] + v[e[:, 1]])           # forgot to normalise
+        return new_v, new_f
+
+    result = exercises.check_subdivide(flat)
+    assert not result and "edge midpoints on the sphere" in result.hint

@@ -41,12 +41,16 @@ class CheckResult:
 
 
 class Case(NamedTuple):
-    """One checked call: ``fn(*args)`` must return ``expected`` (numerically close)."""
+    """One checked call: ``view(fn(*args))`` must equal ``expected`` (numerically close).
+
+    `view` picks the part of the answer this case is about (default: all of it).
+    """
 
     name: str
     args: tuple
     expected: np.ndarray
     hint: str
+    view: Callable[[Any], Any] | None = None
 
 
 def run_cases(exercise: str, fn: Callable[..., Any], cases: list[Case]) -> CheckResult:
@@ -58,6 +62,8 @@ def run_cases(exercise: str, fn: Callable[..., Any], cases: list[Case]) -> Check
     for case in cases:
         try:
             got = fn(*case.args)
+            if case.view is not None:
+                got = case.view(got)
         except NotImplementedError:
             return CheckResult(exercise, 0, len(cases),
                                "not attempted yet: replace the `raise NotImplementedError` with your code")
@@ -149,3 +155,83 @@ def check_stenosis_profile(fn: Callable[..., Any]) -> CheckResult:
              "Work on the whole (N,) array at once; use np.where for inside/outside."),
     ]
     return run_cases("stenosis_profile", fn, cases)
+
+
+# --- Ray casting: where the samples of a ray lie -----------------------------------------------
+
+def check_ray_points(fn: Callable[..., Any]) -> CheckResult:
+    """Check ``fn(origins (R, 3), directions (R, 3), n_samples, step_mm) -> (R, n_samples, 3)``.
+
+    Sample k (k = 1..n_samples) lies at origin + k * step_mm * direction: the origin itself is
+    not sampled, as in wof_teach.raycast.
+    """
+    import torch
+
+    def ref(o, d, n, s):
+        k = torch.arange(1, n + 1, dtype=o.dtype)
+        return o[:, None] + s * k[None, :, None] * d[:, None]
+
+    rng = torch.Generator().manual_seed(0)
+    o2 = torch.randn(2, 3, generator=rng, dtype=torch.float64)
+    d2 = torch.nn.functional.normalize(torch.randn(2, 3, generator=rng, dtype=torch.float64), dim=1)
+    x = torch.tensor([[0.0, 0.0, 0.0]], dtype=torch.float64)
+    ex = torch.tensor([[1.0, 0.0, 0.0]], dtype=torch.float64)
+    cases = [
+        Case("one ray along x", (x, ex, 3, 0.5), np.array([[[0.5, 0, 0], [1.0, 0, 0], [1.5, 0, 0]]]),
+             "Sample k sits at k * step_mm along the ray, k = 1..n_samples: 0.5, 1.0, 1.5 mm here "
+             "(not 0, 0.5, 1.0)."),
+        Case("two rays, four samples", (o2, d2, 4, 0.7), ref(o2, d2, 4, 0.7).numpy(),
+             "The answer is (R, n_samples, 3) = (2, 4, 3): if you got (4, 2, 3), you swapped R and "
+             "n_samples; broadcast origins[:, None] with t[None, :, None] * directions[:, None]."),
+    ]
+    return run_cases("ray_points_mm", fn, cases)
+
+
+# --- Geometric priors: one subdivision step ------------------------------------------------------
+
+def check_subdivide(fn: Callable[..., Any]) -> CheckResult:
+    """Check ``fn(vertices (V, 3), faces (F, 3)) -> (vertices, faces)`` splits each triangle in four.
+
+    Compared with wof_teach.priors.subdivide on the icosahedron: the old vertices first, one new
+    unit vector per edge (in any order), 4F faces, every face outward.
+    """
+    import torch
+
+    from wof_teach.priors import icosphere, subdivide
+
+    ico = icosphere(0, dtype=torch.float64)
+    args = (ico.vertices.clone(), ico.faces.clone())
+    n_old = len(ico.vertices)
+
+    def counts(out):
+        return np.array([len(out[0]), len(out[1])], dtype=float)
+
+    def old_first(out):
+        return np.asarray(out[0], dtype=float)[:n_old]
+
+    def new_sorted(out):                              # any numbering of the edges compares equal
+        new = np.asarray(out[0], dtype=float)[n_old:]
+        return new[np.lexsort(new.round(9).T[::-1])]
+
+    def outward(out):
+        v, f = torch.as_tensor(out[0], dtype=torch.float64), torch.as_tensor(out[1], dtype=torch.int64)
+        normal = torch.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]], dim=1)
+        return np.array([float(((normal * v[f].mean(dim=1)).sum(dim=1) > 0).all())])
+
+    def norms(out):
+        return np.linalg.norm(np.asarray(out[0], dtype=float), axis=1)
+
+    ref = subdivide(*args)
+    cases = [
+        Case("vertex and face counts", args, counts(ref),
+             "Level 1 has 12 + 30 = 42 vertices (one per edge) and 4 x 20 = 80 faces.", counts),
+        Case("old vertices first", args, old_first(ref),
+             "Keep the 12 old vertices first and in order: that makes coarse-first ordering.", old_first),
+        Case("new vertices are edge midpoints on the sphere", args, new_sorted(ref),
+             "Each new vertex is (v_a + v_b) / |v_a + v_b| for an edge (a, b), one per edge.", new_sorted),
+        Case("faces point outward", args, np.array([1.0]),
+             "Give each child triangle the corner order of its parent, e.g. (a, m_ab, m_ca).", outward),
+        Case("every vertex on the unit sphere", args, np.ones(42),
+             "Project the midpoints back onto the sphere by normalising them.", norms),
+    ]
+    return run_cases("subdivide", fn, cases)

@@ -7,12 +7,15 @@ A ray is origin + t * direction with t in mm; sample k sits at t = k * step_mm, 
 
 from __future__ import annotations
 
-from typing import Callable, NamedTuple
+from typing import TYPE_CHECKING, Callable, NamedTuple
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import Tensor
+
+if TYPE_CHECKING:
+    from wof_teach.priors import Mesh
 
 AIR_HU = -1024.0
 SPHERE_SAMPLES, SPHERE_STEP_MM = 256, 0.5        # the paper's sphere rays: 128 mm from the seed
@@ -167,21 +170,20 @@ def sphere_rays(seed_mm: Tensor, directions: Tensor) -> tuple[Tensor, Tensor]:
     return seed.expand(len(directions), 3), directions
 
 
-def tube_rays(ring_origins_mm: Tensor, ring_axes: Tensor, angles_rad: Tensor) -> tuple[Tensor, Tensor]:
-    """Rays in the plane of each centerline ring, one per angle, ring-major order.
+def template_rays(mesh: "Mesh", seed_mm: Tensor | None = None) -> tuple[Tensor, Tensor]:
+    """The ray of every template vertex: origins (V, 3) world mm and unit directions (V, 3).
 
-    Args:
-        ring_origins_mm: (N, 3) ring centres on the centerline, world mm.
-        ring_axes: (N, 2, 3) two orthonormal in-plane axes (u, v) per ring (normal to the tangent).
-        angles_rad: (A,) angles; the ray at angle a points along cos(a) u + sin(a) v.
-
-    Returns:
-        origins (N * A, 3) and directions (N * A, 3), ray n * A + a for ring n and angle a.
+    An icosphere casts from `seed_mm` (3,) along each vertex direction; a cylinder or tube casts
+    from each vertex's ring centre in that ring's plane (its RingFrames), and needs no seed.
     """
-    cos, sin = torch.cos(angles_rad), torch.sin(angles_rad)                      # (A,)
-    dirs = cos[None, :, None] * ring_axes[:, None, 0] + sin[None, :, None] * ring_axes[:, None, 1]   # (N, A, 3)
-    origins = ring_origins_mm[:, None].expand_as(dirs)
-    return origins.reshape(-1, 3), dirs.reshape(-1, 3)
+    if mesh.sphere is not None:
+        if seed_mm is None:
+            raise ValueError("an icosphere template needs seed_mm, the point its rays start from")
+        return sphere_rays(seed_mm, mesh.sphere.directions)
+    if mesh.rings is not None:
+        rings = mesh.rings
+        return rings.origins_mm[rings.ring], rings.directions
+    raise ValueError("template_rays needs an icosphere, cylinder or tube mesh (with sphere or rings)")
 
 
 # --- radii along rays ---------------------------------------------------------------------------

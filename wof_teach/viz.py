@@ -431,3 +431,65 @@ def structures_scene(meshes: dict[str, Any], tubes: dict[str, tuple[Any, Any]] |
         plotter.add_mesh(line.tube(scalars="radius_mm", absolute=True, n_sides=12),
                          color=MASK_COLORS["lumen"], label=name)
     return plotter
+
+
+class ImageSlider(anywidget.AnyWidget):
+    """A slider that flips between prepared pictures (e.g. one render per subdivision level).
+
+    The pictures travel with the widget, so it works on the built site with no kernel.
+    Build it with :func:`image_slider`.
+    """
+
+    _esm = r"""
+    function render({ model, el }) {
+      const images = model.get("images"), labels = model.get("labels");
+      const slider = Object.assign(document.createElement("input"),
+        { type: "range", min: 0, max: images.length - 1, step: 1, value: model.get("index") });
+      slider.setAttribute("aria-label", model.get("name"));
+      const label = document.createElement("span");
+      label.style.marginLeft = "1em"; label.style.fontFamily = "monospace";
+      const img = document.createElement("img");
+      img.style.display = "block"; img.style.maxWidth = "100%";
+      const show = () => { const i = Number(slider.value);
+        img.src = "data:image/png;base64," + images[i]; label.textContent = labels[i]; };
+      slider.addEventListener("input", () => { model.set("index", Number(slider.value));
+        model.save_changes(); show(); });
+      el.classList.add("wof-image-slider");
+      const bar = document.createElement("div");
+      bar.append(model.get("name") + " ", slider, label);
+      el.append(bar, img);
+      show();
+    }
+    export default { render };
+    """
+    images = traitlets.List(traitlets.Unicode()).tag(sync=True)
+    labels = traitlets.List(traitlets.Unicode()).tag(sync=True)
+    name = traitlets.Unicode("").tag(sync=True)
+    index = traitlets.Int(0).tag(sync=True)
+
+
+def image_slider(pictures: dict[str, Any], *, name: str = "", start: int = 0) -> ImageSlider:
+    """A slider over pictures: {label: plotter, StaticView or PNG bytes}, shown in that order."""
+    pngs = []
+    for picture in pictures.values():
+        if isinstance(picture, pv.Plotter):
+            picture = _png_bytes(picture.screenshot(return_img=True))
+        elif isinstance(picture, StaticView):
+            picture = picture.png
+        pngs.append(base64.b64encode(picture).decode("ascii"))
+    if not pngs:
+        raise ValueError("image_slider needs at least one picture")
+    return ImageSlider(images=pngs, labels=list(pictures), name=name, index=min(start, len(pngs) - 1))
+
+
+def rays_scene(starts_mm: Any, ends_mm: Any, surfaces: dict[str, Any] | None = None, *,
+               window_size: tuple[int, int] = WINDOW_SIZE) -> pv.Plotter:
+    """Rays as line segments from starts (R, 3) to ends (R, 3) mm, over named surfaces."""
+    plotter = structures_scene(surfaces or {}, window_size=window_size)
+    starts, ends = _as_numpy(starts_mm).astype(np.float64), _as_numpy(ends_mm).astype(np.float64)
+    points = np.concatenate([starts, ends])                                  # (2R, 3)
+    n = len(starts)
+    cells = np.column_stack([np.full(n, 2), np.arange(n), np.arange(n, 2 * n)]).ravel()
+    plotter.add_mesh(pv.PolyData(points, lines=cells), color="#f5a623", line_width=1.5)
+    plotter.add_mesh(pv.PolyData(starts[:1]), color="#d0021b", point_size=12, render_points_as_spheres=True)
+    return plotter
