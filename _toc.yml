@@ -2,9 +2,11 @@
 format: jb-book
 root: book/intro
 parts:
-  - caption: Data
+  - caption: Data and templates
     chapters:
       - file: book/01_synthetic_ccta
+      - file: book/02_priors
+      - file: book/03_ray_casting
   - caption: For authors
     chapters:
       - file: book/CONTRIBUTING

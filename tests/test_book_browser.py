@@ -182,3 +182,33 @@ def test_slice_viewer_draws_and_follows_its_sliders(synth_page):
     after = canvas.screenshot(path=str(SHOTS / "synth_slices_moved.png"))
     assert "slice 5 of" in viewer.inner_text()
     assert np.abs(_pixels(after) - _pixels(before)).max() > 0.1, "moving the slider did not redraw"
+
+
+def test_priors_level_slider_flips_pictures_offline(browser):
+    page, log = _open(browser, _built(HTML / "book" / "02_priors.html").as_uri())
+    slider_box = page.locator(".wof-image-slider").first
+    slider_box.wait_for(timeout=PAGE_TIMEOUT_MS)
+    img = slider_box.locator("img")
+    before = img.get_attribute("src")
+    assert before.startswith("data:image/png;base64,") and len(before) > 5000
+    slider = slider_box.locator("input")
+    slider.fill("4")
+    slider.dispatch_event("input")
+    assert "level 4: 2562 vertices" in slider_box.inner_text()
+    assert img.get_attribute("src") != before
+    page.screenshot(path=str(SHOTS / "priors_full.png"), full_page=True)
+    page.close()
+    assert log["remote"] == [] and log["failed"] == [] and log["page_errors"] == []
+
+
+def test_ray_casting_chapter_renders_its_3d_views(browser):
+    page, log = _open(browser, _built(HTML / "book" / "03_ray_casting.html").as_uri())
+    frames = page.locator("iframe.wof-view-3d")
+    frames.first.wait_for(timeout=PAGE_TIMEOUT_MS)
+    assert frames.count() >= 3
+    page.wait_for_timeout(1500)
+    std, ink = _not_blank(frames.first.screenshot(path=str(SHOTS / "raycast_3d.png")))
+    assert ink > 0.05
+    page.screenshot(path=str(SHOTS / "raycast_full.png"), full_page=True)
+    page.close()
+    assert log["remote"] == [] and log["failed"] == [] and log["page_errors"] == []
