@@ -34,11 +34,14 @@ def median_ms(fn, repeat: int) -> float:
     return 1e3 * statistics.median(times)
 
 
-def reference(volume: np.ndarray, affine: np.ndarray, origins: np.ndarray, dirs: np.ndarray,
-              n: int, step: float) -> np.ndarray:
+def voxel_coordinates(affine: np.ndarray, origins: np.ndarray, dirs: np.ndarray, n: int, step: float) -> np.ndarray:
+    """(3, R * n) voxel coordinates of every sample, for map_coordinates."""
     t = step * np.arange(1, n + 1)
     pts = (origins[:, None] + t[None, :, None] * dirs[:, None]).reshape(-1, 3)
-    ijk = np.linalg.solve(affine[:3, :3], (pts - affine[:3, 3]).T)
+    return np.linalg.solve(affine[:3, :3], (pts - affine[:3, 3]).T)
+
+
+def reference(volume: np.ndarray, ijk: np.ndarray) -> np.ndarray:
     return map_coordinates(volume, ijk, order=1, mode="grid-constant", cval=raycast.AIR_HU, prefilter=False)
 
 
@@ -67,15 +70,16 @@ def main() -> None:
         o, d = origins.to(torch.float32), dirs.to(torch.float32)
         ours = median_ms(lambda: caster.sample(o, d, n, step), args.repeat)
         one_off = median_ms(lambda: raycast.sample_rays(volume, affine, o, d, n, step), args.repeat)
-        o_np, d_np = origins.double().numpy(), dirs.double().numpy()
-        ref = median_ms(lambda: reference(vol_np, aff_np, o_np, d_np, n, step), max(3, args.repeat // 4))
-        diff = np.abs(caster.sample(o, d, n, step).numpy().ravel() - reference(vol_np, aff_np, o_np, d_np, n, step)).max()
+        ijk = voxel_coordinates(aff_np, origins.double().numpy(), dirs.double().numpy(), n, step)
+        # the baseline gets its coordinates for free; ours computes them inside every call
+        ref = median_ms(lambda: reference(vol_np, ijk), max(3, args.repeat // 4))
+        diff = np.abs(caster.sample(o, d, n, step).numpy().ravel() - reference(vol_np, ijk)).max()
         verdict = ""
         if name.startswith("icosphere"):
             ok = ours <= TARGET_MS and ref / ours >= TARGET_SPEEDUP
             verdict = f" -> target <= {TARGET_MS:.0f} ms and >= {TARGET_SPEEDUP:.0f}x: {'met' if ok else 'NOT met'}"
         print(f"{name:22s} {len(o):6d} rays x {n:3d}: RayCaster.sample {ours:6.2f} ms, sample_rays "
-              f"(incl. preparing the volume) {one_off:6.2f} ms, map_coordinates {ref:6.2f} ms, "
+              f"(incl. preparing the volume) {one_off:6.2f} ms, map_coordinates (coordinates given) {ref:6.2f} ms, "
               f"speed-up {ref / ours:4.1f}x, max |diff| {diff:.2e} HU{verdict}")
     print(f"preparing a RayCaster for this volume: {prep_ms:.2f} ms")
 
