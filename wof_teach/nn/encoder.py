@@ -1,0 +1,73 @@
+"""Encode the intensities along each ray as a feature vector with a small 1D ResNet.
+
+Chapter "Ray encoders". Input rays are (R, S) normalised intensities (raycast.normalize_hu),
+samples ordered outward from the ray origin; the output is one (R, C) embedding per ray.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor, nn
+
+SPHERE_BLOCKS = (8, 8, 16, 16, 32, 32, 64)      # appendix A.1: 256 samples at 0.5 mm, ~55K parameters
+TUBE_BLOCKS = (8, 8, 16)                         # appendix A.1: 32 samples at 0.2 mm, ~3K parameters
+KERNEL = 3
+
+
+class RayBlock(nn.Module):
+    """Two convolutions, then a stride-2 convolution; the block input, downsampled, is added.
+
+    Shapes:
+        input (R, C_in, S) -> output (R, C_out, ceil(S / 2)).
+    """
+
+    def __init__(self, in_channels: int, out_channels: int) -> None:
+        super().__init__()
+        pad = KERNEL // 2
+        self.conv1 = nn.Conv1d(in_channels, out_channels, KERNEL, padding=pad)
+        self.conv2 = nn.Conv1d(out_channels, out_channels, KERNEL, padding=pad)
+        self.down = nn.Conv1d(out_channels, out_channels, KERNEL, stride=2, padding=pad)
+        self.pool = nn.AvgPool1d(2, ceil_mode=True)
+        # channels change: a 1x1 convolution matches them on the skip path
+        self.skip = nn.Conv1d(in_channels, out_channels, 1) if in_channels != out_channels else nn.Identity()
+
+    def forward(self, x: Tensor) -> Tensor:
+        y = torch.relu(self.conv1(x))
+        y = torch.relu(self.conv2(y))
+        y = self.down(y)                                   # (R, C_out, ceil(S / 2))
+        return torch.relu(y + self.skip(self.pool(x)))
+
+
+class RayEncoder(nn.Module):
+    """1D ResNet over each ray, then an average over what is left of the ray: one vector per ray.
+
+    Args:
+        blocks: output channels of each RayBlock; each halves the ray length.
+            SPHERE_BLOCKS (256 samples -> 2) or TUBE_BLOCKS (32 samples -> 4).
+
+    Shapes:
+        rays (R, S) -> embeddings (R, blocks[-1]).
+    """
+
+    def __init__(self, blocks: tuple[int, ...] = SPHERE_BLOCKS) -> None:
+        super().__init__()
+        if not blocks:
+            raise ValueError("blocks must name at least one block's channels")
+        channels = (1, *blocks)
+        self.blocks = nn.Sequential(*(RayBlock(a, b) for a, b in zip(channels[:-1], channels[1:])))
+        self.out_channels = blocks[-1]
+
+    def forward(self, rays: Tensor) -> Tensor:
+        if rays.ndim != 2:
+            raise ValueError(f"rays must be (R, S), got shape {tuple(rays.shape)}")
+        y = self.blocks(rays[:, None, :])                  # (R, C, S / 2^n_blocks)
+        return y.mean(dim=2)                               # (R, C)
+
+    def receptive_field(self) -> int:
+        """How many input samples one output position depends on (samples)."""
+        field, jump = 1, 1
+        for _ in self.blocks:
+            for stride in (1, 1, 2):                       # conv1, conv2, down (kernel 3 each)
+                field += (KERNEL - 1) * jump
+                jump *= stride
+        return field
