@@ -1,0 +1,98 @@
+"""Meshes to masks, Dice, and the first one-shot fit: hand cases and reproducibility."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from data_synth import cohort
+from wof_teach import metrics, priors, raycast
+from wof_teach.mesh import mesh_from_radii, voxelize
+from wof_teach.nn import GAT, RayEncoder
+from wof_teach.train import FitConfig, SphereModel, fit_sphere, predict_sphere, random_rotation
+
+
+def test_dice_of_hand_made_masks():
+    a = np.zeros((4, 4, 4), bool)
+    b = np.zeros((4, 4, 4), bool)
+    a[0, 0, :2] = True                      # 2 voxels
+    b[0, 0, 1:4] = True                     # 3 voxels, 1 shared
+    assert metrics.dice(a, b) == pytest.approx(2 * 1 / 5)
+    assert metrics.dice(a, a) == 1.0
+
+
+@pytest.mark.parametrize("a_shape, message", [((3, 3, 3), "must share a grid"), ((4, 4, 4), "both masks are empty")])
+def test_dice_errors(a_shape, message):
+    with pytest.raises(ValueError, match=message):
+        metrics.dice(np.zeros(a_shape, bool), np.zeros((4, 4, 4), bool))
+
+
+def test_voxelized_sphere_mesh_matches_the_ball_on_a_flipped_anisotropic_grid():
+    ico = priors.icosphere(4, dtype=torch.float64)
+    affine = np.diag([0.8, -0.8, 1.2, 1.0])
+    affine[:3, 3] = [20.0, 30.0, -25.0]
+    shape = (60, 70, 45)
+    center = affine[:3, :3] @ np.array([30.0, 35.0, 22.0]) + affine[:3, 3]
+    origins, dirs = raycast.template_rays(ico, torch.tensor(center))
+    mesh = mesh_from_radii(ico, origins, dirs, torch.full((ico.n_vertices,), 15.0, dtype=torch.float64))
+    mask = voxelize(mesh, affine, shape)
+    ijk = np.stack(np.meshgrid(*[np.arange(n) for n in shape], indexing="ij"), -1).reshape(-1, 3)
+    exact = (np.linalg.norm(ijk @ affine[:3, :3].T + affine[:3, 3] - center, axis=1) < 15.0).reshape(shape)
+    assert metrics.dice(mask, exact) > 0.99
+
+
+def test_mesh_from_radii_keeps_the_template_faces_and_the_radii():
+    ico = priors.icosphere(2, dtype=torch.float64)
+    seed = torch.tensor([1.0, 2.0, 3.0], dtype=torch.float64)
+    origins, dirs = raycast.template_rays(ico, seed)
+    radii = torch.linspace(10, 20, ico.n_vertices, dtype=torch.float64)
+    mesh = mesh_from_radii(ico, origins, dirs, radii)
+    assert torch.equal(mesh.faces, ico.faces)
+    torch.testing.assert_close(raycast.radii_from_vertices(origins, dirs, mesh.vertices), radii)
+
+
+def test_random_rotations_are_proper_rotations():
+    gen = torch.Generator().manual_seed(0)
+    for _ in range(5):
+        r = random_rotation(gen)
+        torch.testing.assert_close(r @ r.T, torch.eye(3, dtype=torch.float64), atol=1e-12, rtol=0)
+        assert float(torch.det(r)) == pytest.approx(1.0)
+
+
+@pytest.fixture(scope="module")
+def small_subject():
+    return cohort.make_subject("heart", 41, spacing_mm=np.array([2.0, 2.0, 2.0]))[0]
+
+
+def _fit(subject, steps=12, seed=0):
+    torch.manual_seed(seed)
+    model = SphereModel(RayEncoder(), GAT(64, 1, head_channels=8))
+    log = fit_sphere(model, subject, "pericardium", "pericardium_center",
+                     FitConfig(steps=steps, level=2, learning_rate=3e-3, seed=seed))
+    return model, log
+
+
+def test_fitting_lowers_the_radius_error(small_subject):
+    _, log = _fit(small_subject, steps=25)
+    assert np.mean(log.losses[-5:]) < 0.5 * np.mean(log.losses[:3])
+
+
+def test_the_same_seed_gives_the_same_fit(small_subject):
+    _, a = _fit(small_subject, steps=4)
+    _, b = _fit(small_subject, steps=4)
+    assert a.losses == b.losses
+
+
+def test_prediction_is_a_mask_on_the_subjects_grid(small_subject):
+    model, _ = _fit(small_subject, steps=2)
+    mesh, mask = predict_sphere(model, small_subject, "pericardium_center", FitConfig(level=2))
+    assert mask.shape == small_subject.shape and mask.dtype == bool
+    assert mesh.n_vertices == priors.icosphere(2).n_vertices
+
+
+def test_fit_names_a_missing_mask(small_subject):
+    model = SphereModel(RayEncoder(), GAT(64, 1))
+    with pytest.raises(ValueError, match="no mask 'lumen'"):
+        from dataclasses import replace
+        fit_sphere(model, replace(small_subject, masks={}), "lumen", "pericardium_center")
