@@ -7,6 +7,9 @@ parts:
       - file: book/01_synthetic_ccta
       - file: book/02_priors
       - file: book/03_ray_casting
+  - caption: Networks on the template
+    chapters:
+      - file: book/05_message_passing
   - caption: For authors
     chapters:
       - file: book/CONTRIBUTING

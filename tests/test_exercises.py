@@ -130,3 +130,26 @@ def test_subdivide_checker_catches_unprojected_midpoints():
 
     result = exercises.check_subdivide(flat)
     assert not result and "edge midpoints on the sphere" in result.hint
+
+
+def test_mean_aggregation_checker_accepts_index_add():
+    import torch
+
+    def mean(x, edge_index):
+        total = torch.zeros_like(x).index_add_(0, edge_index[1], x[edge_index[0]])
+        n = torch.zeros(len(x)).index_add_(0, edge_index[1], torch.ones(edge_index.shape[1]))
+        return total / n.clamp(min=1)[:, None]
+
+    assert exercises.check_mean_aggregation(mean)
+
+
+def test_mean_aggregation_checker_catches_reversed_edges():
+    import torch
+
+    def reversed_mean(x, edge_index):
+        total = torch.zeros_like(x).index_add_(0, edge_index[0], x[edge_index[1]])
+        n = torch.zeros(len(x)).index_add_(0, edge_index[0], torch.ones(edge_index.shape[1]))
+        return total / n.clamp(min=1)[:, None]
+
+    result = exercises.check_mean_aggregation(reversed_mean)
+    assert not result and "row 0 to row 1" in result.hint

@@ -65,9 +65,14 @@ def execute(stage_dir: Path, workers: int = 2) -> int:
         f"--nbmake-timeout={CELL_TIMEOUT_S}", "-p", "no:cacheprovider",
         "-o", "addopts=", "-q", "--rootdir", str(stage_dir),
     ]
+    env = dict(os.environ)
     if workers > 1 and len(notebooks) > 1:
         cmd += ["-n", str(min(workers, len(notebooks)))]
-    return subprocess.call([*cmd, *map(str, notebooks)], cwd=stage_dir)
+        # one kernel per core: more threads per kernel only makes them fight over the cores
+        threads = max(1, (os.cpu_count() or 1) // min(workers, len(notebooks)))
+        env.setdefault("OMP_NUM_THREADS", str(threads))
+        env.setdefault("MKL_NUM_THREADS", str(threads))
+    return subprocess.call([*cmd, *map(str, notebooks)], cwd=stage_dir, env=env)
 
 
 def render(stage_dir: Path, out: Path) -> int:
