@@ -9,6 +9,7 @@ parts:
       - file: book/03_ray_casting
   - caption: Networks on the template
     chapters:
+      - file: book/04_ray_encoders
       - file: book/05_message_passing
   - caption: For authors
     chapters:

@@ -153,3 +153,21 @@ def test_mean_aggregation_checker_catches_reversed_edges():
 
     result = exercises.check_mean_aggregation(reversed_mean)
     assert not result and "row 0 to row 1" in result.hint
+
+
+def test_receptive_field_checker_accepts_the_encoders_own_rule():
+    from wof_teach.nn import RayEncoder
+
+    def rf(kernels, strides):
+        field, jump = 1, 1
+        for k, s in zip(kernels, strides):
+            field, jump = field + (k - 1) * jump, jump * s
+        return field
+
+    assert exercises.check_receptive_field(rf)
+    assert rf([3, 3, 3] * 7, [1, 1, 2] * 7) == RayEncoder().receptive_field()
+
+
+def test_receptive_field_checker_catches_ignored_strides():
+    result = exercises.check_receptive_field(lambda k, s: 1 + sum(x - 1 for x in k))
+    assert not result and "stride" in result.hint
