@@ -5,5 +5,8 @@ built as Model(in_channels, out_channels, ...) and called as model(x, mesh) with
 
 from .encoder import SPHERE_BLOCKS, TUBE_BLOCKS, RayBlock, RayEncoder
 from .gat import GAT, GCN
+from .gem import GEMCNN, GEMConv, GEMResBlock, RegularNonlinearity
+from .gem_geometry import GemGeometry, gem_geometry
 
-__all__ = ["GAT", "GCN", "RayBlock", "RayEncoder", "SPHERE_BLOCKS", "TUBE_BLOCKS"]
+__all__ = ["GAT", "GCN", "GEMCNN", "GEMConv", "GEMResBlock", "GemGeometry", "RayBlock", "RayEncoder",
+           "RegularNonlinearity", "SPHERE_BLOCKS", "TUBE_BLOCKS", "gem_geometry"]

@@ -1,0 +1,429 @@
+"""Gauge-equivariant mesh convolution, the regular nonlinearity, and the GEM-CNN built from them.
+
+Chapter "Gauge equivariance" (de Haan et al. 2021). Features are (V, C, 2M+1): per channel the SO(2)
+irreps of orders 0..M as (rho_0, cos 1, sin 1, ..., cos M, sin M), in each vertex's own gauge.
+
+rho_n(g) turns the (cos n, sin n) pair by n g and leaves rho_0 alone. Changing the gauge at p by g
+turns every feature there by rho(-g), so a layer is gauge equivariant when its kernel obeys
+
+    K(theta - g) = rho_out(-g) K(theta) rho_in(g)                                       (*)
+
+Block (n <- m) of the solutions, with R(a) the 2x2 rotation, J = R(pi/2), P = diag(1, -1) and
+A in {I, J} (A commutes with rotations, P flips them: P R(a) = R(-a) P):
+
+    m = n = 0:  1                                        1 element
+    m = 0 < n:  A R(n theta) e_1          (a 2x1 column)   2 elements
+    n = 0 < m:  e_1^T A R(-m theta)       (a 1x2 row)      2 elements
+    m, n > 0:   A R((n - m) theta),  A R((n + m) theta) P   4 elements
+
+Check the last row: rho_n(-g) K(theta) rho_m(g) must equal K(theta - g), and
+    R(-n g) A R(f theta) R(m g)   = A R(f theta - (n - m) g)       so f = n - m,
+    R(-n g) A R(f theta) P R(m g) = A R(f theta - (n + m) g) P     so f = n + m.
+Summed over m <= M_in, n <= M_out that is (2 M_in + 1)(2 M_out + 1) elements per radial ring.
+At r = 0 (a vertex talking to itself) theta is undefined, so only kernels constant in theta
+solve (*): by Schur's lemma A on each order present on both sides, 2 min(M_in, M_out) + 1 of them.
+"""
+
+from __future__ import annotations
+
+import math
+import weakref
+from collections.abc import Callable
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from wof_teach.priors import Mesh
+
+from .gem_geometry import DEFAULT_N_RINGS, GemGeometry, gem_geometry
+
+GEM_LAYERS, GEM_WIDTH, GEM_MAX_ORDER = 3, 16, 2  # appendix A.3 (about 86.2K parameters)
+GEM_N_SAMPLES = 7                                # regular nonlinearity samples (reference, order 2)
+
+Activation = Callable[[Tensor], Tensor]
+
+
+def n_components(order: int) -> int:
+    """Numbers per channel of features with irreps 0..order: 2 order + 1."""
+    return 2 * order + 1
+
+
+def rotate_features(feats: Tensor, angle_rad: Tensor) -> Tensor:
+    """Apply rho(angle): turn each (cos n, sin n) pair by n * angle, keep rho_0.
+
+    Args:
+        feats: (N, C, 2M+1) features.
+        angle_rad: (N,) one angle per row.
+
+    Returns:
+        (N, C, 2M+1) rotated features.
+    """
+    order = (feats.shape[-1] - 1) // 2
+    n = torch.arange(1, order + 1, dtype=feats.dtype, device=feats.device)   # (M,)
+    turn = angle_rad[:, None, None] * n                                      # (N, 1, M)
+    c, s, a, b = turn.cos(), turn.sin(), feats[..., 1::2], feats[..., 2::2]  # a, b (N, C, M)
+    pairs = torch.stack([a * c - b * s, a * s + b * c], dim=-1)              # (N, C, M, 2)
+    return torch.cat([feats[..., :1], pairs.flatten(-2)], dim=-1)            # (N, C, 2M+1)
+
+
+# --------------------------------------------------------------- the kernel basis, written out
+#
+# Every element is "A times a slot": a slot is the 2-vector  v = R(f theta) C z_m  for an input
+# order m (z_0 = (x_0, 0)), a frequency f and C in {I, P}; A in {I, J} maps it to output order n
+# (for n = 0, only the first entry is kept). The slots are what GEMConv aggregates over edges.
+
+
+def _slots(in_order: int, out_order: int) -> list[tuple[int, int, int, bool]]:
+    """The (m, n, f, conjugate) slots in the order of the table above, n outer, m inner."""
+    slots = []
+    for n in range(out_order + 1):
+        for m in range(in_order + 1):
+            if m == 0 or n == 0:
+                slots.append((m, n, n - m, False))                    # f = n for m = 0, -m for n = 0
+            else:
+                slots += [(m, n, n - m, False), (m, n, n + m, True)]
+    return slots
+
+
+def _slot_to_output(in_order: int, out_order: int) -> Tensor:
+    """(B, S, 2, 2 M_out + 1) float64: entry [b, s, i, k] = how v_s[i] feeds output component k."""
+    slots = _slots(in_order, out_order)
+    elements = [(s, a) for s, (m, n, _, _) in enumerate(slots) for a in ("I", "J")
+                if not (m == 0 and n == 0 and a == "J")]              # J (x_0, 0) has no e_1 part
+    route = torch.zeros(len(elements), len(slots), 2, n_components(out_order), dtype=torch.float64)
+    for b, (s, a) in enumerate(elements):
+        n = slots[s][1]
+        cos_k, sin_k = 2 * n - 1, 2 * n                               # e.g. n = 2 -> columns 3, 4
+        if a == "I" and n == 0:
+            route[b, s, 0, 0] = 1
+        elif a == "J" and n == 0:                                     # e_1^T J v = -v_1
+            route[b, s, 1, 0] = -1
+        elif a == "I":
+            route[b, s, 0, cos_k], route[b, s, 1, sin_k] = 1, 1
+        else:                                                         # J v = (-v_1, v_0)
+            route[b, s, 1, cos_k], route[b, s, 0, sin_k] = -1, 1
+    return route
+
+
+def _slot_tables(in_order: int, out_order: int) -> dict[str, Tensor]:
+    """Per slot: input columns of z_m's two entries, sign of the second, and the angle factors."""
+    slots = _slots(in_order, out_order)
+    zero_col = n_components(in_order)                                 # a padded zero column
+    m = torch.tensor([s[0] for s in slots])
+    conj = torch.tensor([s[3] for s in slots])
+    return {
+        "col_a": torch.where(m == 0, 0, 2 * m - 1),                   # e.g. m = 2 -> cos 2 column 3
+        "col_b": torch.where(m == 0, zero_col, 2 * m),
+        "sign_b": torch.where(conj, -1.0, 1.0).double(),              # C = P flips the sin entry
+        "freq": torch.tensor([float(s[2]) for s in slots]).double(),  # f, multiplies theta
+        # P R(m g) = R(-m g) P: transport turns a conjugated slot the other way.
+        "transport": torch.where(conj, -m, m).double(),               # multiplies g_{q->p}
+    }
+
+
+def _slot_values(x_src: Tensor, theta_rad: Tensor, transport_rad: Tensor,
+                 tables: dict[str, Tensor]) -> Tensor:
+    """v_s = R(f theta) C rho_m(g) z_m = R(f theta +- m g) C z_m for every edge, channel and slot.
+
+    Args:
+        x_src: (E, C, 2 M_in + 1) source features in the source's gauge.
+        theta_rad, transport_rad: (E,) log-map angle and transport of each edge.
+
+    Returns:
+        (E, C, S, 2) slot vectors in the target's gauge.
+    """
+    x_pad = F.pad(x_src, (0, 1))                                              # (E, C, 2M_in + 2)
+    a = x_pad[..., tables["col_a"]]                                           # (E, C, S)
+    b = x_pad[..., tables["col_b"]] * tables["sign_b"]                        # (E, C, S)
+    turn = theta_rad[:, None] * tables["freq"] + transport_rad[:, None] * tables["transport"]
+    c, s = turn.cos()[:, None], turn.sin()[:, None]                           # (E, 1, S)
+    return torch.stack([a * c - b * s, a * s + b * c], dim=-1)                # (E, C, S, 2)
+
+
+def _slot_matrices(theta_rad: Tensor, transport_rad: Tensor, in_order: int,
+                   out_order: int) -> Tensor:
+    """(E, 2 M_in + 1, S, 2): row m holds the slot values of unit input component m, so the slots
+    of any input x_q are sum_m x_q[m] row[m] (transport included)."""
+    tables = {k: v.to(theta_rad) if v.is_floating_point() else v.to(theta_rad.device)
+              for k, v in _slot_tables(in_order, out_order).items()}
+    n_in = n_components(in_order)
+    unit = torch.eye(n_in, dtype=theta_rad.dtype, device=theta_rad.device)
+    return _slot_values(unit.expand(len(theta_rad), n_in, n_in), theta_rad, transport_rad, tables)
+
+
+def kernel_basis(theta_rad: Tensor, in_order: int, out_order: int) -> Tensor:
+    """The basis kernels K_b(theta) of the table in the module docstring, as matrices.
+
+    Args:
+        theta_rad: (E,) angles.
+        in_order, out_order: M_in, M_out.
+
+    Returns:
+        (E, B, 2 M_out + 1, 2 M_in + 1) with B = (2 M_in + 1)(2 M_out + 1); each satisfies (*).
+    """
+    slot_mat = _slot_matrices(theta_rad, torch.zeros_like(theta_rad), in_order, out_order)
+    route = _slot_to_output(in_order, out_order).to(theta_rad)                # (B, S, 2, k)
+    # e edge, b basis element, s slot, i slot entry, k/m output/input component
+    return torch.einsum("bsik,emsi->ebkm", route, slot_mat)
+
+
+def self_interaction_basis(in_order: int, out_order: int) -> Tensor:
+    """The theta-independent solutions of (*): A on each order present on both sides.
+
+    Returns:
+        (2 min(M_in, M_out) + 1, 2 M_out + 1, 2 M_in + 1) float64.
+    """
+    basis = torch.zeros(2 * min(in_order, out_order) + 1, n_components(out_order),
+                        n_components(in_order), dtype=torch.float64)
+    basis[0, 0, 0] = 1
+    for n in range(1, min(in_order, out_order) + 1):
+        c, s = 2 * n - 1, 2 * n                                       # e.g. n = 1 -> columns 1, 2
+        basis[2 * n - 1, c, c] = basis[2 * n - 1, s, s] = 1           # I
+        basis[2 * n, c, s], basis[2 * n, s, c] = -1, 1                # J
+    return basis
+
+
+# ---------------------------------------------------------------------------------- layers
+
+
+class GEMLinear(nn.Module):
+    """The self-interaction: a per-vertex linear map that commutes with every gauge rotation.
+
+    Shapes:
+        x (V, C_in, 2 M_in + 1) -> (V, C_out, 2 M_out + 1).
+    """
+
+    def __init__(self, in_channels: int, out_channels: int, in_order: int, out_order: int, *,
+                 bias: bool = True) -> None:
+        super().__init__()
+        _check_sizes(in_channels=in_channels, out_channels=out_channels, in_order=in_order,
+                     out_order=out_order)
+        self.in_order, self.out_order = in_order, out_order
+        basis = self_interaction_basis(in_order, out_order).float()
+        self.register_buffer("basis", basis)                          # (B_self, k, m)
+        std = 1 / math.sqrt(in_channels * n_components(in_order))
+        self.weight = nn.Parameter(std * torch.randn(len(basis), out_channels, in_channels))
+        # A bias may only move rho_0: a constant vector would pick a direction in every gauge.
+        self.bias = nn.Parameter(torch.zeros(out_channels)) if bias else None
+
+    def forward(self, x: Tensor) -> Tensor:
+        # b basis element, o/c out/in channel, k/m out/in component
+        w = torch.einsum("boc,bkm->okcm", self.weight, self.basis)   # (C_out, 2M_out+1, C_in, 2M_in+1)
+        y = x.flatten(1) @ w.flatten(2).flatten(0, 1).T              # (V, C_out (2M_out+1))
+        y = y.unflatten(1, w.shape[:2])                              # (V, C_out, 2M_out+1)
+        if self.bias is not None:
+            y = torch.cat([y[..., :1] + self.bias[:, None], y[..., 1:]], dim=-1)
+        return y
+
+
+def slot_operator(geometry: GemGeometry, in_order: int, out_order: int) -> Tensor:
+    """Per vertex p and in-edge d (from q): features of q -> ring-weighted, averaged slots at p.
+
+    Entry [p, d, m, (r, s, i)] = ring_w[e, r] / deg(p) * (slot matrix of edge e)[s, i, m] for the
+    d-th edge e into p (`geometry.in_edges`), zero for padding. The slot matrix holds the slot
+    values of the unit inputs, transport included. Computed once per geometry and order pair.
+
+    Returns:
+        (V, D, 2 M_in + 1, R S 2) in the geometry's dtype.
+    """
+    per_geometry = _OPERATORS.setdefault(geometry, {})
+    if (in_order, out_order) not in per_geometry:
+        slot_mat = _slot_matrices(geometry.theta_rad, geometry.transport_rad, in_order,
+                                  out_order)                                     # (E, m, S, 2)
+        dst = geometry.edge_index[1]
+        degree = torch.bincount(dst, minlength=geometry.n_vertices).to(slot_mat)  # (V,)
+        mean_w = geometry.ring_w / degree[dst, None]                             # (E, R)
+        # e edge, m input component, r ring, s slot, i slot entry
+        edge_op = torch.einsum("emsi,er->emrsi", slot_mat, mean_w).flatten(2)   # (E, m, R S 2)
+        edge_op = torch.cat([edge_op, edge_op.new_zeros(1, *edge_op.shape[1:])])  # row E: padding
+        per_geometry[(in_order, out_order)] = edge_op[geometry.in_edges]        # (V, D, m, R S 2)
+    return per_geometry[(in_order, out_order)]
+
+
+# One entry per live geometry (they compare by identity), dropped with it.
+_OPERATORS: weakref.WeakKeyDictionary[GemGeometry, dict[tuple[int, int], Tensor]] = (
+    weakref.WeakKeyDictionary())
+
+
+class GEMConv(nn.Module):
+    """Gauge-equivariant mesh convolution: transported neighbours through the kernel basis, mean.
+
+    y_p = 1/|N(p)| sum_{q in N(p)} sum_{r,b} ring_w[pq, r] W[r, b] K_b(theta_pq) rho(g_{q->p}) x_q
+          + self-interaction(x_p) + bias on rho_0.
+
+    The weights W do not depend on the edge, so the code first sums the slots v_s (see
+    `_slot_values`) over each vertex's neighbours per ring (`slot_operator`), then applies W once
+    per vertex: the same sum, with V rather than E rows through the weights.
+
+    Args:
+        in_channels, out_channels: C_in, C_out.
+        in_order, out_order: M_in, M_out.
+        n_rings: radial rings; must match the geometry's.
+
+    Shapes:
+        x (V, C_in, 2 M_in + 1), geometry of V vertices -> (V, C_out, 2 M_out + 1).
+    """
+
+    def __init__(self, in_channels: int, out_channels: int, in_order: int, out_order: int, *,
+                 n_rings: int = DEFAULT_N_RINGS) -> None:
+        super().__init__()
+        _check_sizes(in_channels=in_channels, out_channels=out_channels, in_order=in_order,
+                     out_order=out_order, n_rings=n_rings)
+        self.in_order, self.out_order, self.n_rings = in_order, out_order, n_rings
+        route = _slot_to_output(in_order, out_order).float()
+        self.register_buffer("route", route)                         # (B, S, 2, 2M_out+1)
+        std = 1 / math.sqrt(in_channels * n_components(in_order))
+        self.weight = nn.Parameter(std * torch.randn(n_rings, len(route), out_channels, in_channels))
+        self.self_interaction = GEMLinear(in_channels, out_channels, in_order, out_order)
+
+    def forward(self, x: Tensor, geometry: GemGeometry) -> Tensor:
+        _check_features(x, geometry, self.in_order)
+        if geometry.n_rings != self.n_rings:
+            raise ValueError(f"geometry has {geometry.n_rings} rings but this layer was built with "
+                             f"n_rings={self.n_rings}; compute it with gem_geometry(mesh, "
+                             f"n_rings={self.n_rings})")
+        # Transport x_q into p's gauge first (inside the operator), else y depends on the gauge.
+        # J = R S 2 numbers per channel: ring, slot, slot entry.
+        ops = slot_operator(geometry, self.in_order, self.out_order).to(x.dtype)  # (V, D, m, J)
+        n_vertices, n_channels, n_in = x.shape
+        x_t = torch.cat([x.transpose(1, 2), x.new_zeros(1, n_in, n_channels)])   # (V+1, m, C)
+        src = torch.cat([geometry.edge_index[0], geometry.edge_index.new_tensor([n_vertices])])
+        x_nbr = x_t[src[geometry.in_edges]]                     # (V, D, m, C), padding -> row V
+        # slots[p] = sum over in-edges d and components m of ops[p, d, m]^T x_q: one bmm.
+        slots = ops.flatten(1, 2).transpose(1, 2) @ x_nbr.flatten(1, 2)          # (V, J, C)
+        # r ring, b basis element, o/c out/in channel, s slot, i slot entry, k out component
+        w = torch.einsum("rboc,bsik->rsicok", self.weight, self.route)  # (R, S, 2, C, C_out, k)
+        y = slots.flatten(1) @ w.flatten(0, 3).flatten(1)                         # (V, C_out k)
+        return y.unflatten(1, w.shape[-2:]) + self.self_interaction(x)           # (V, C_out, k)
+
+
+class RegularNonlinearity(nn.Module):
+    """A pointwise nonlinearity on the signal whose Fourier coefficients the features are.
+
+    Sample f(phi) = x_0 + sum_n (x_cos_n cos n phi + x_sin_n sin n phi) at N evenly spaced angles,
+    apply `activation`, and fit the coefficients back by least squares (the discrete Fourier
+    transform). A gauge rotation shifts f, which commutes with sampling only for shifts by
+    multiples of 2 pi / N: equivariance is approximate, and improves with N.
+
+    Args:
+        order: M of the features.
+        n_samples: N >= 2M + 1 angles.
+        activation: applied to the samples.
+
+    Shapes:
+        x (V, C, 2M+1) -> (V, C, 2M+1).
+    """
+
+    def __init__(self, order: int, n_samples: int, activation: Activation = torch.relu) -> None:
+        super().__init__()
+        _check_sizes(order=order)
+        if isinstance(n_samples, bool) or not isinstance(n_samples, int) or n_samples < n_components(order):
+            raise ValueError(f"n_samples must be an int >= 2 * order + 1 = {n_components(order)} to "
+                             f"recover order-{order} features, got {n_samples!r}")
+        self.activation = activation
+        phi = 2 * math.pi * torch.arange(n_samples, dtype=torch.float64) / n_samples   # (N,)
+        n_phi = phi[:, None] * torch.arange(1, order + 1, dtype=torch.float64)         # (N, M)
+        fourier = torch.stack([n_phi.cos(), n_phi.sin()], dim=-1).flatten(1)           # (N, 2M)
+        fourier = torch.cat([torch.ones(n_samples, 1, dtype=torch.float64), fourier], 1)  # (N, 2M+1)
+        # Kept in float64 (not saved): cast per call, so a float64 model inverts to 1e-15.
+        self.register_buffer("to_samples", fourier, persistent=False)                  # (N, 2M+1)
+        self.register_buffer("from_samples", torch.linalg.pinv(fourier), persistent=False)  # (2M+1, N)
+
+    def forward(self, x: Tensor) -> Tensor:
+        samples = x @ self.to_samples.to(x.dtype).T                              # (V, C, N)
+        return self.activation(samples) @ self.from_samples.to(x.dtype).T       # (V, C, 2M+1)
+
+
+class GEMResBlock(nn.Module):
+    """conv -> nonlinearity -> conv, plus a shortcut, then a nonlinearity (GemResNetBlock's shape).
+
+    The middle features have order max(M_in, M_out). The shortcut is the identity when sizes and
+    orders agree, else a GEMConv from input to output sizes.
+
+    Args:
+        in_channels, out_channels, in_order, out_order, n_rings: as GEMConv.
+        n_samples: of both RegularNonlinearity layers.
+        activation: of both; None leaves them out (the block is then linear).
+
+    Shapes:
+        x (V, C_in, 2 M_in + 1), geometry -> (V, C_out, 2 M_out + 1).
+    """
+
+    def __init__(self, in_channels: int, out_channels: int, in_order: int, out_order: int, *,
+                 n_rings: int = DEFAULT_N_RINGS, n_samples: int = GEM_N_SAMPLES,
+                 activation: Activation | None = torch.relu) -> None:
+        super().__init__()
+        mid = max(in_order, out_order)
+        self.conv1 = GEMConv(in_channels, out_channels, in_order, mid, n_rings=n_rings)
+        self.conv2 = GEMConv(out_channels, out_channels, mid, out_order, n_rings=n_rings)
+        same = in_channels == out_channels and in_order == out_order
+        self.shortcut = None if same else GEMConv(in_channels, out_channels, in_order, out_order,
+                                                  n_rings=n_rings)
+        self.nonlin1, self.nonlin2 = (
+            (nn.Identity(), nn.Identity()) if activation is None else
+            (RegularNonlinearity(mid, n_samples, activation),
+             RegularNonlinearity(out_order, n_samples, activation)))
+
+    def forward(self, x: Tensor, geometry: GemGeometry) -> Tensor:
+        y = self.conv2(self.nonlin1(self.conv1(x, geometry)), geometry)
+        skip = x if self.shortcut is None else self.shortcut(x, geometry)
+        return self.nonlin2(y + skip)
+
+
+class GEMCNN(nn.Module):
+    """The paper's GEM-CNN: residual GEM blocks on one template mesh, then a linear read-out.
+
+    Block 1 lifts the input scalars (order 0) to orders 0..max_order, the middle blocks keep
+    them, the last returns to scalars; a Linear maps its width to the outputs.
+
+    Args:
+        in_channels: scalar features per vertex (the ray encoder's 64 for the sphere).
+        out_channels: predictions per vertex (1 radius; 2 for the nested LV radii).
+        n_layers: residual blocks, >= 2.
+        width: channels of every block.
+        max_order: highest irrep order inside the network.
+        n_rings, n_samples: as GEMResBlock.
+
+    Shapes:
+        x (V, in_channels), mesh with V vertices (or its GemGeometry) -> (V, out_channels).
+    """
+
+    def __init__(self, in_channels: int, out_channels: int, *, n_layers: int = GEM_LAYERS,
+                 width: int = GEM_WIDTH, max_order: int = GEM_MAX_ORDER,
+                 n_rings: int = DEFAULT_N_RINGS, n_samples: int = GEM_N_SAMPLES) -> None:
+        super().__init__()
+        if isinstance(n_layers, bool) or not isinstance(n_layers, int) or n_layers < 2:
+            raise ValueError(f"n_layers must be an int >= 2 (one block in, one out), got {n_layers!r}")
+        kw = dict(n_rings=n_rings, n_samples=n_samples)
+        self.in_channels, self.n_rings = in_channels, n_rings
+        self.blocks = nn.ModuleList(
+            [GEMResBlock(in_channels, width, 0, max_order, **kw)]
+            + [GEMResBlock(width, width, max_order, max_order, **kw) for _ in range(n_layers - 2)]
+            + [GEMResBlock(width, width, max_order, 0, **kw)])
+        self.head = nn.Linear(width, out_channels)
+
+    def forward(self, x: Tensor, mesh: Mesh | GemGeometry) -> Tensor:
+        geometry = mesh if isinstance(mesh, GemGeometry) else gem_geometry(mesh, n_rings=self.n_rings)
+        if x.ndim != 2 or x.shape != (geometry.n_vertices, self.in_channels):
+            raise ValueError(f"x must be (V, C) = ({geometry.n_vertices}, {self.in_channels}): "
+                             f"{self.in_channels} scalar features per mesh vertex, got "
+                             f"{tuple(x.shape)}")
+        h = x[:, :, None]                                              # (V, C, 1): order 0
+        for block in self.blocks:
+            h = block(h, geometry)                                     # (V, width, 2M+1)
+        return self.head(h[:, :, 0])                                   # (V, out_channels)
+
+
+def _check_sizes(**sizes: int) -> None:
+    for name, value in sizes.items():
+        low = 0 if name.endswith("order") else 1
+        if isinstance(value, bool) or not isinstance(value, int) or value < low:
+            raise ValueError(f"{name} must be an int >= {low}, got {value!r}")
+
+
+def _check_features(x: Tensor, geometry: GemGeometry, order: int) -> None:
+    expected = (geometry.n_vertices, n_components(order))
+    if x.ndim != 3 or (x.shape[0], x.shape[2]) != expected:
+        raise ValueError(f"x must be (V, C, 2M+1) = ({expected[0]}, C, {expected[1]}) for "
+                         f"{expected[0]} vertices and order {order}, got {tuple(x.shape)}")
