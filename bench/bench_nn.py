@@ -11,27 +11,16 @@ cached per mesh). Medians of --repeat calls after a warm-up, inputs of 64 scalar
 from __future__ import annotations
 
 import argparse
-import statistics
-import time
 
 import numpy as np
 import torch
+from timing import median_ms
 
 from wof_teach import priors
 from wof_teach.nn import GAT
 
 PAPER_CPU_S = {("GAT", "icosphere", 4): 0.061, ("GEM-CNN", "icosphere", 4): 0.129}
 IN_CHANNELS = 64
-
-
-def median_ms(fn, repeat: int) -> float:
-    fn()
-    times = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return 1e3 * statistics.median(times)
 
 
 def meshes():

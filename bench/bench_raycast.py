@@ -11,27 +11,16 @@ rings x 32 samples at 0.2 mm. Figures are medians of --repeat calls after one wa
 from __future__ import annotations
 
 import argparse
-import statistics
-import time
 
 import numpy as np
 import torch
+from timing import median_ms
 from scipy.ndimage import map_coordinates
 
 from data_synth import cohort
 from wof_teach import priors, raycast
 
 TARGET_MS, TARGET_SPEEDUP = 10.0, 5.0
-
-
-def median_ms(fn, repeat: int) -> float:
-    fn()
-    times = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return 1e3 * statistics.median(times)
 
 
 def voxel_coordinates(affine: np.ndarray, origins: np.ndarray, dirs: np.ndarray, n: int, step: float) -> np.ndarray:
