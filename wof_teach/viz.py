@@ -491,5 +491,6 @@ def rays_scene(starts_mm: Any, ends_mm: Any, surfaces: dict[str, Any] | None = N
     n = len(starts)
     cells = np.column_stack([np.full(n, 2), np.arange(n), np.arange(n, 2 * n)]).ravel()
     plotter.add_mesh(pv.PolyData(points, lines=cells), color="#f5a623", line_width=1.5)
-    plotter.add_mesh(pv.PolyData(starts[:1]), color="#d0021b", point_size=12, render_points_as_spheres=True)
+    # the first ray's start as a small sphere mesh (vtk.js mishandles points drawn as spheres)
+    plotter.add_mesh(pv.Sphere(radius=1.5, center=starts[0]), color="#d0021b")
     return plotter
