@@ -11,6 +11,7 @@ parts:
     chapters:
       - file: book/04_ray_encoders
       - file: book/05_message_passing
+      - file: book/06_gauge_equivariance
   - caption: For authors
     chapters:
       - file: book/CONTRIBUTING

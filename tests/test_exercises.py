@@ -171,3 +171,24 @@ def test_receptive_field_checker_accepts_the_encoders_own_rule():
 def test_receptive_field_checker_catches_ignored_strides():
     result = exercises.check_receptive_field(lambda k, s: 1 + sum(x - 1 for x in k))
     assert not result and "stride" in result.hint
+
+
+def test_rotate_features_checker_accepts_the_library_rho():
+    from wof_teach.nn.gem import rotate_features
+
+    assert exercises.check_rotate_features(rotate_features)
+
+
+def test_rotate_features_checker_catches_order_two_turning_like_order_one():
+    import torch
+
+    def one_speed(feats, angle):
+        out = feats.clone()
+        c, s = torch.cos(angle)[:, None], torch.sin(angle)[:, None]
+        for n in range(1, (feats.shape[-1] - 1) // 2 + 1):
+            a, b = feats[..., 2 * n - 1], feats[..., 2 * n]
+            out[..., 2 * n - 1], out[..., 2 * n] = a * c - b * s, a * s + b * c
+        return out
+
+    result = exercises.check_rotate_features(one_speed)
+    assert not result and "twice as fast" in result.hint

@@ -13,7 +13,7 @@ from torch import Tensor
 
 from wof_teach.nn.gem import (GEMCNN, GEMConv, GEMLinear, GEMResBlock, RegularNonlinearity,
                               kernel_basis, n_components, rotate_features, self_interaction_basis)
-from wof_teach.nn.gem_geometry import (GemGeometry, compute_gem_geometry, gem_geometry,
+from wof_teach.nn.gem_geometry import (GemGeometry, change_gauges, compute_gem_geometry, gem_geometry,
                                        ring_weights)
 from wof_teach.priors import Mesh, icosphere
 
@@ -49,10 +49,7 @@ def _bumpy_sphere(level: int = 2) -> Mesh:
 
 
 def _change_gauges(geometry: GemGeometry, g_rad: Tensor) -> GemGeometry:
-    """The same geometry seen with every vertex's gauge turned by g_rad (V,) about its normal."""
-    src, dst = geometry.edge_index
-    return dataclasses.replace(geometry, theta_rad=geometry.theta_rad - g_rad[dst],
-                               transport_rad=geometry.transport_rad - g_rad[dst] + g_rad[src])
+    return change_gauges(geometry, g_rad)
 
 
 def _random_gauges(n: int) -> Tensor:

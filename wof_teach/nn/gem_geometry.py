@@ -5,6 +5,8 @@ icosphere); angles are radians in a vertex's tangent gauge (x-axis `gauge_x`, y-
 
 from __future__ import annotations
 
+import dataclasses
+
 import math
 import weakref
 from dataclasses import dataclass
@@ -215,3 +217,18 @@ def gem_geometry(mesh: Mesh, *, n_rings: int = DEFAULT_N_RINGS) -> GemGeometry:
     if n_rings not in per_mesh:
         per_mesh[n_rings] = compute_gem_geometry(mesh, n_rings=n_rings)
     return per_mesh[n_rings]
+
+
+def change_gauges(geometry: GemGeometry, g_rad: Tensor) -> GemGeometry:
+    """The same geometry seen with every vertex's gauge turned by g_rad (V,) about its normal.
+
+    Angles measured in p's gauge drop by g_p; the transport from q to p becomes
+    g_{q->p} - g_p + g_q; the x-axes turn by g. Chapter "Gauge equivariance" uses this to show
+    that a GEM network's scalar output does not depend on the choice of gauges.
+    """
+    src, dst = geometry.edge_index
+    cos, sin = torch.cos(g_rad)[:, None], torch.sin(g_rad)[:, None]                  # (V, 1)
+    gauge_x = cos * geometry.gauge_x + sin * geometry.gauge_y                        # (V, 3)
+    return dataclasses.replace(geometry, theta_rad=geometry.theta_rad - g_rad[dst],
+                               transport_rad=geometry.transport_rad - g_rad[dst] + g_rad[src],
+                               gauge_x=gauge_x)
