@@ -15,6 +15,7 @@ from wof_teach.nn.gem import (GEMCNN, GEMConv, GEMLinear, GEMResBlock, RegularNo
                               kernel_basis, n_components, rotate_features, self_interaction_basis)
 from wof_teach.nn.gem_geometry import (GemGeometry, change_gauges, compute_gem_geometry, gem_geometry,
                                        ring_weights)
+from wof_teach.nn.gat import GAT
 from wof_teach.priors import Mesh, icosphere
 
 ATOL32 = 1e-6   # float32 geometry
@@ -417,29 +418,34 @@ def test_gem_cnn_commutes_with_the_icosphere_symmetries():
                  _axis_rotation(v[face].sum(0), 2 * math.pi / 3)]        # 3-fold, through a face
     gem, gem_fine, naive = GEMCNN(3, 2).double(), GEMCNN(3, 2, n_samples=101).double(), \
         _NaiveAnisotropicNet(3, 2).double()
+    gat = GAT(3, 2).double()
     errors = {name: max(_rotation_error_on_symmetry(model, mesh, r) for r in rotations)
-              for name, model in (("gem", gem), ("gem_101_samples", gem_fine), ("naive", naive))}
+              for name, model in (("gem", gem), ("gem_101_samples", gem_fine), ("naive", naive),
+                                  ("gat", gat))}
     print("relative output change under icosahedral rotations:", errors)
     # Only the 7-sample nonlinearity is left to break equivariance; more samples shrink it.
     assert errors["gem"] < 1e-2 and errors["gem_101_samples"] < 1e-4
     assert errors["naive"] > 10 * errors["gem"]
+    # GAT is isotropic: a symmetry relabels the graph, which it follows exactly.
+    assert errors["gat"] < 1e-10
 
 
 def test_gem_cnn_roughly_rotates_with_a_rotated_signal():
     mesh = icosphere(3, dtype=torch.float64)
     v = mesh.vertices
-    errors = {"gem": [], "naive": []}
+    errors = {"gem": [], "naive": [], "gat": []}
     for _ in range(N_ROTATIONS):
         rotation = _random_rotation()
-        for name, model in (("gem", GEMCNN(3, 2)), ("naive", _NaiveAnisotropicNet(3, 2))):
+        for name, model in (("gem", GEMCNN(3, 2)), ("naive", _NaiveAnisotropicNet(3, 2)), ("gat", GAT(3, 2))):
             with torch.no_grad():
                 y = model.double()(_smooth_signal(v), mesh)
                 y_turned = model(_smooth_signal(v @ rotation), mesh)     # input f(R^T v)
             # ... should give at v what the original gave at R^T v (interpolated between vertices).
             expected = _interpolate_on_sphere(mesh, y, v @ rotation)
             errors[name].append(float((y_turned - expected).norm() / (y - y.mean(0)).norm()))
-    gem_error, naive_error = (sum(errors[k]) / N_ROTATIONS for k in ("gem", "naive"))
-    print(f"relative rotation error, icosphere-3: GEM-CNN {gem_error:.3f}, naive {naive_error:.3f}")
+    gem_error, naive_error, gat_error = (sum(errors[k]) / N_ROTATIONS for k in ("gem", "naive", "gat"))
+    print(f"relative rotation error, icosphere-3: GEM-CNN {gem_error:.3f}, naive {naive_error:.3f}, "
+          f"GAT {gat_error:.3f}")
     # What GEM leaves is the mesh's own irregularity (the ring weights follow the edge lengths),
     # which an isotropic network shows as well; the naive one adds its arbitrary gauges.
     assert gem_error < 0.25
