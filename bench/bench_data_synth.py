@@ -11,18 +11,16 @@ rendering and writing shows where the time goes.
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import tempfile
 import time
-from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
 
 from data_synth import render
-from data_synth.cohort import TRUTH_FILE
-from data_synth.phantom import Phantom, _plain
+from data_synth.cohort import TRUTH_FILE, truth_json, truth_record
+from data_synth.phantom import Phantom
 from wof_teach import io
 
 TARGETS_S = {"heart": 10.0, "coronary": 5.0}
@@ -37,7 +35,7 @@ def one_subject(kind: str, seed: int, folder: Path) -> dict[str, float]:
     make = render.heart_subject if kind == "heart" else render.coronary_subject
     subject, scan = make(phantom, np.random.default_rng([seed, 0]), SPACING_MM[kind])
     t2 = time.perf_counter()
-    truth = json.dumps({"phantom": phantom.to_dict(), "scan": _plain(asdict(scan))})
+    truth = truth_json(truth_record(kind, seed, phantom, scan))
     io.save_subject(subject, folder, extra_files={TRUTH_FILE: truth})
     t3 = time.perf_counter()
     size_mb = sum(p.stat().st_size for p in folder.rglob("*") if p.is_file()) / 1e6

@@ -17,7 +17,7 @@ from typing import Iterator
 import numpy as np
 
 from data_synth import render
-from data_synth.phantom import Phantom, _plain
+from data_synth.phantom import Phantom, to_plain
 from data_synth.render import ScanParams
 from wof_teach import io
 
@@ -39,16 +39,24 @@ def make_subject(kind: str, seed: int, spacing_mm: np.ndarray | None = None) -> 
     rng = np.random.default_rng([seed, KINDS.index(kind)])     # the scan's own stream
     make = render.heart_subject if kind == "heart" else render.coronary_subject
     subject, scan = make(phantom, rng, spacing_mm)
-    truth = {"kind": kind, "seed": seed, "phantom": phantom.to_dict(), "scan": _plain(asdict(scan))}
-    return subject, truth
+    return subject, truth_record(kind, seed, phantom, scan)
+
+
+def truth_record(kind: str, seed: int, phantom: Phantom, scan: ScanParams) -> dict:
+    """What truth/phantom.json holds: enough to rebuild the phantom and the scan exactly."""
+    return {"kind": kind, "seed": seed, "phantom": phantom.to_dict(), "scan": to_plain(asdict(scan))}
+
+
+def truth_json(record: dict) -> str:
+    """The text of truth/phantom.json for a truth_record (full float precision)."""
+    return json.dumps(record, indent=1) + "\n"
 
 
 def write_subject(out: Path, kind: str, seed: int, spacing_mm: np.ndarray | None = None,
                   overwrite: bool = False) -> Path:
     """Make one subject and write it to `out` (all or nothing)."""
     subject, truth = make_subject(kind, seed, spacing_mm)
-    return io.save_subject(subject, out, overwrite=overwrite,
-                           extra_files={TRUTH_FILE: json.dumps(truth, indent=1) + "\n"})
+    return io.save_subject(subject, out, overwrite=overwrite, extra_files={TRUTH_FILE: truth_json(truth)})
 
 
 def write_cohort(out: Path, kind: str, n: int, seed: int, overwrite: bool = False) -> Iterator[Path]:

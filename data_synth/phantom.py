@@ -115,18 +115,18 @@ class Phantom:
 
     def structure(self, name: str) -> Shape:
         """The exact implicit shape of a mask structure (see MASK_STRUCTURES)."""
-        h = self.build_heart()
+        if name not in MASK_STRUCTURES:
+            raise ValueError(f"unknown structure {name!r}; expected one of {MASK_STRUCTURES}")
         if name == "pericardium":
             return self.sac()
-        if name == "lv_cavity":
-            return h.lv_cavity
         lumen = shapes.Union(tuple(v.lumen() for v in self.vessels))
-        if name == "lv_myocardium":
-            # where a coronary brushes the epicardium the lumen wins (it is painted last)
-            return shapes.Difference(shapes.Difference(h.lv_outer, h.lv_cavity), lumen)
         if name == "lumen":
             return lumen
-        raise ValueError(f"unknown structure {name!r}; expected one of {MASK_STRUCTURES}")
+        h = self.build_heart()
+        if name == "lv_cavity":
+            return h.lv_cavity
+        # lv_myocardium: where a coronary brushes the epicardium the lumen wins (it is painted last)
+        return shapes.Difference(shapes.Difference(h.lv_outer, h.lv_cavity), lumen)
 
     def inside(self, name: str, points_mm: np.ndarray) -> np.ndarray:
         """(N, 3) world mm -> (N,) bool, exactly inside structure `name`."""
@@ -151,12 +151,12 @@ class Phantom:
     # --- storage ---------------------------------------------------------------------------
     def to_dict(self) -> dict:
         """Plain JSON-ready numbers; floats keep full precision, so from_dict rebuilds it exactly."""
-        return {"format": FORMAT_VERSION, "seed": self.seed, "heart": _plain(asdict(self.heart)),
-                "sac_center_mm": _plain(self.sac_center_mm), "sac_coeffs_mm": _plain(self.sac_coeffs_mm),
-                "vessels": [_plain(asdict(v)) for v in self.vessels],
-                "stenoses": [_plain(asdict(s)) for s in self.stenoses],
-                "calcium": [_plain(asdict(c)) for c in self.calcium],
-                "thorax": _plain(asdict(self.thorax)), "tissues": _plain(asdict(self.tissues))}
+        return {"format": FORMAT_VERSION, "seed": self.seed, "heart": to_plain(asdict(self.heart)),
+                "sac_center_mm": to_plain(self.sac_center_mm), "sac_coeffs_mm": to_plain(self.sac_coeffs_mm),
+                "vessels": [to_plain(asdict(v)) for v in self.vessels],
+                "stenoses": [to_plain(asdict(s)) for s in self.stenoses],
+                "calcium": [to_plain(asdict(c)) for c in self.calcium],
+                "thorax": to_plain(asdict(self.thorax)), "tissues": to_plain(asdict(self.tissues))}
 
     @staticmethod
     def from_dict(d: dict) -> "Phantom":
@@ -171,11 +171,12 @@ class Phantom:
             thorax=_build(Thorax, d["thorax"]), tissues=Tissues(**d["tissues"]))
 
 
-def _plain(x):
+def to_plain(x):
+    """Numpy arrays and scalars inside dicts/lists -> plain Python numbers, ready for json."""
     if isinstance(x, dict):
-        return {k: _plain(v) for k, v in x.items()}
+        return {k: to_plain(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):
-        return [_plain(v) for v in x]
+        return [to_plain(v) for v in x]
     if isinstance(x, np.ndarray):
         return x.tolist()
     if isinstance(x, (np.floating, np.integer, np.bool_)):

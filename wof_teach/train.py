@@ -103,7 +103,7 @@ def fit_sphere(model: SphereModel, subject: io.Subject, structure: str, landmark
             rays = caster.sample(origins.float(), directions.float(), config.n_samples, step_mm)
             target = raycast.radii_from_mask(mask, affine, origins, directions, max_mm=length_mm,
                                              step_mm=min(0.25, step_mm / 2)).radii_mm / length_mm
-        prediction = model(rays, mesh.__class__(directions.float(), mesh.faces))
+        prediction = model(rays, Mesh(directions.float(), mesh.faces))      # the turned template
         loss = (prediction - target.float()).abs().mean()
         optimiser.zero_grad()
         loss.backward()
