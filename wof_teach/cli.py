@@ -6,13 +6,21 @@ file or argument and what is wrong, with exit code 2.
 
     wof --version
     wof doctor          check that this machine can run the book (torch, off-screen 3D)
+    wof pretrain --data DIR... --out mae.pt [--config teach|paper] [--steps N] [--resume]
+
+Data-parallel pretraining: launch the same command under torchrun, e.g.
+    torchrun --nproc_per_node 2 -m wof_teach.cli pretrain --data phantoms/ --out mae.pt
+    torchrun --nproc_per_node 8 $(which wof) pretrain --config paper --data scans/ --out mae.pt
+Each process takes an equal share of every batch (gloo on CPUs; nccl, one GPU each, on GPUs).
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import platform
 import sys
+from pathlib import Path
 from importlib import metadata
 from typing import Callable, Sequence
 
@@ -69,6 +77,64 @@ def doctor(args: argparse.Namespace) -> int:
     return EXIT_FAILED_CHECK if failed else EXIT_OK
 
 
+def pretrain(args: argparse.Namespace) -> int:
+    """Pretrain a spherical MAE on rays from the pericardium landmarks of every subject under --data."""
+    import torch
+
+    from wof_teach import mae
+    from wof_teach import pretrain as mae_pretrain
+
+    config_name = mae.get_config(args.config).name
+    out = Path(args.out)
+    if out.is_dir():
+        raise ValueError(f"--out {out}: is a folder; name the checkpoint file to write (e.g. {out / 'mae.pt'})")
+    if out.exists() and not args.resume:
+        raise ValueError(f"--out {out}: exists; pass --resume to continue it, or choose another file")
+    if args.resume and not out.is_file():
+        raise ValueError(f"--out {out}: --resume needs this checkpoint, and there is none")
+    folders = mae_pretrain.subject_folders(args.data)
+    config = _pretrain_config(args, config_name, len(folders))
+    rank, device = _start_distributed(torch)
+    try:
+        sources = mae_pretrain.load_sources(folders, device=device)
+        torch.manual_seed(config.seed)
+        model = mae.SphereMAE(mae.get_config(config_name)).to(device)
+        log = mae_pretrain.pretrain(model, sources, config, out, resume=args.resume,
+                                    save_every=args.save_every, progress=not args.no_progress)
+    finally:
+        if torch.distributed.is_initialized():
+            torch.distributed.destroy_process_group()
+    if rank == 0 and log.losses:
+        print(f"wof pretrain: {config_name} MAE, {len(sources)} subjects, step {config.steps}, "
+              f"masked-ray MSE {log.losses[-1]:.4f}, {log.seconds / 60:.1f} min; wrote {out}")
+    return EXIT_OK
+
+
+def _pretrain_config(args: argparse.Namespace, config_name: str, n_subjects: int):
+    """The run's PretrainConfig: the named preset with the options given on the command line."""
+    from wof_teach import pretrain as mae_pretrain
+
+    if args.save_every < 1:
+        raise ValueError(f"--save-every {args.save_every}: must be at least 1")
+    changes = {k: v for k, v in [("steps", args.steps), ("batch_size", args.batch_size),
+                                 ("learning_rate", args.lr), ("mask_ratio", args.mask_ratio),
+                                 ("level", args.level), ("seed", args.seed)] if v is not None}
+    return mae_pretrain.preset(config_name, n_subjects, **changes)
+
+
+def _start_distributed(torch) -> tuple[int, "torch.device"]:
+    """Join torchrun's process group when there is one: (rank, this process's device)."""
+    if int(os.environ.get("WORLD_SIZE", "1")) <= 1:
+        return 0, torch.device("cpu")
+    gpus = torch.cuda.is_available()
+    local = int(os.environ.get("LOCAL_RANK", "0"))
+    device = torch.device("cuda", local) if gpus else torch.device("cpu")
+    if gpus:
+        torch.cuda.set_device(device)
+    torch.distributed.init_process_group(backend="nccl" if gpus else "gloo")
+    return torch.distributed.get_rank(), device
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="wof", description="World of Forms, taught: one-shot "
                                      "surface meshing in coronary CT angiography.")
@@ -76,6 +142,23 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     p = sub.add_parser("doctor", help="check that this machine can run the library and the book")
     p.set_defaults(run=doctor)
+    p = sub.add_parser("pretrain", help="pretrain a spherical MAE on rays from many scans (torchrun for several processes)")
+    p.add_argument("--data", nargs="+", required=True, metavar="DIR",
+                   help="subject folders, or folders of subject folders (each needs landmarks.json "
+                        "with pericardium_center)")
+    p.add_argument("--out", required=True, help="checkpoint file to write (written atomically)")
+    p.add_argument("--config", default="teach", choices=["teach", "paper"], help="model size (default teach)")
+    p.add_argument("--steps", type=int, help="optimiser steps to reach (default: the config's)")
+    p.add_argument("--batch-size", type=int, help="global batch, split over the processes")
+    p.add_argument("--lr", type=float, help="peak learning rate")
+    p.add_argument("--mask-ratio", type=float, help="fraction of rays hidden (default 0.95; the "
+                                                  "authors' released configs use 0.98)")
+    p.add_argument("--level", type=int, help="icosphere level of the rays (default 4: 2562 rays)")
+    p.add_argument("--seed", type=int, help="seed of the initial weights and of every view and mask")
+    p.add_argument("--resume", action="store_true", help="continue the checkpoint at --out")
+    p.add_argument("--save-every", type=int, default=100, help="write the checkpoint every N steps")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(run=pretrain)
     return parser
 
 

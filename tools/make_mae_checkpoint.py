@@ -1,0 +1,100 @@
+"""Make the shipped spherical-MAE checkpoint, wof_teach/checkpoints/mae_teach.pt, from phantoms.
+
+Generates heart phantoms with data_synth (cached in --cache, reused when present), pretrains the
+`teach` config on rays from their pericardium landmarks (pretrain.TEACH: 600 steps of 8 augmented
+views, icosphere level 4, 2562 rays x 256 samples x 0.5 mm), then scores masked-ray
+reconstruction on held-out phantoms beside two baselines and prints it all. Anyone can rerun it:
+
+    .venv/bin/python tools/make_mae_checkpoint.py                  # about 12 minutes on 2 CPU cores
+    .venv/bin/python tools/make_mae_checkpoint.py --steps 20 --out /tmp/try.pt   # a quick look
+
+The checkpoint keeps the weights only (no optimiser state, so it stays small and cannot be
+resumed), plus the mean training ray (the mean-ray baseline), the phantom seeds it was made
+from and the scores printed here.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from dataclasses import asdict, replace
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from data_synth.cohort import subject_seeds, write_subject
+from wof_teach import mae, pretrain
+
+OUT = Path(__file__).resolve().parents[1] / "wof_teach" / "checkpoints" / "mae_teach.pt"
+TRAIN_COHORT_SEED = 7          # issue 7; subject_seeds(7, n) are the training phantoms
+HELDOUT_COHORT_SEED = 7007     # held-out phantoms; tests/test_pretrain.py uses the same stream
+KIND = "heart"
+MEAN_RAY_VIEWS = 256           # augmented training views averaged for the mean-ray baseline
+HELDOUT_VIEWS_PER_SUBJECT = 4
+EVAL_SEED = 1
+
+
+def phantom_folders(cache: Path, cohort_seed: int, n: int, spacing_mm: float) -> list[Path]:
+    """n heart phantoms of a cohort as subject folders under `cache` (made once, then reused)."""
+    folders = []
+    for s in subject_seeds(cohort_seed, n):
+        folder = cache / f"{KIND}_{spacing_mm:g}mm_{s}"
+        if not folder.exists():
+            write_subject(folder, KIND, s, spacing_mm=np.full(3, spacing_mm))
+        folders.append(folder)
+    return folders
+
+
+def folder_mb(folders: list[Path]) -> float:
+    return sum(f.stat().st_size for d in folders for f in d.rglob("*") if f.is_file()) / 1e6
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--n-train", type=int, default=32)
+    parser.add_argument("--n-heldout", type=int, default=4)
+    parser.add_argument("--spacing-mm", type=float, default=1.5)
+    parser.add_argument("--steps", type=int, default=pretrain.TEACH.steps)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--cache", type=Path, default=Path(tempfile.gettempdir()) / "wof_mae_phantoms")
+    parser.add_argument("--out", type=Path, default=OUT)
+    args = parser.parse_args()
+    torch.manual_seed(args.seed)
+
+    t = time.perf_counter()
+    train_dirs = phantom_folders(args.cache, TRAIN_COHORT_SEED, args.n_train, args.spacing_mm)
+    heldout_dirs = phantom_folders(args.cache, HELDOUT_COHORT_SEED, args.n_heldout, args.spacing_mm)
+    sources = pretrain.load_sources(train_dirs)
+    heldout = pretrain.load_sources(heldout_dirs)
+    voxels_mb = sum(s.caster.shape[0] * s.caster.shape[1] * s.caster.shape[2] * 4 for s in sources) / 1e6
+    print(f"data: {len(sources)} {KIND} phantoms at {args.spacing_mm} mm, {folder_mb(train_dirs):.1f} MB on "
+          f"disk, {voxels_mb:.0f} MB as float32 volumes; {len(heldout)} held out "
+          f"({time.perf_counter() - t:.0f} s to make or load)")
+
+    config = replace(pretrain.TEACH, steps=args.steps, seed=args.seed)
+    model = mae.SphereMAE(mae.get_config("teach"))
+    n_params = sum(p.numel() for p in model.parameters())
+    log = pretrain.pretrain(model, sources, config)
+    print(f"pretraining: {config.steps} steps x {config.batch_size} views, {n_params / 1e6:.2f}M parameters, "
+          f"{log.seconds / 60:.1f} min; loss {np.mean(log.losses[:20]):.4f} -> {np.mean(log.losses[-20:]):.4f}")
+
+    mean = pretrain.mean_ray(sources, config, MEAN_RAY_VIEWS, seed=args.seed)
+    views = pretrain.landmark_views(heldout, config, HELDOUT_VIEWS_PER_SUBJECT * len(heldout), EVAL_SEED)
+    errors = pretrain.reconstruction_errors(model, views, mean, config.mask_ratio, EVAL_SEED)
+    print(f"held-out masked-ray MSE ({len(views)} views, {config.mask_ratio:.0%} hidden, intensities in [-1, 1]):")
+    for name, value in errors._asdict().items():
+        print(f"  {name:16s} {value:.4f}")
+
+    record = {**mae.model_record(model), "pretrain": pretrain._plain(asdict(config)), "step": config.steps,
+              "mean_ray": mean, "heldout_mse": errors._asdict(),
+              "data": {"kind": KIND, "spacing_mm": args.spacing_mm,
+                       "train_seeds": [str(s) for s in subject_seeds(TRAIN_COHORT_SEED, args.n_train)],
+                       "pretrain_seconds": log.seconds}}
+    pretrain.save_checkpoint(record, args.out)
+    print(f"wrote {args.out} ({args.out.stat().st_size / 1e6:.1f} MB); total {(time.perf_counter() - t) / 60:.1f} min")
+
+
+if __name__ == "__main__":
+    main()
