@@ -430,26 +430,31 @@ def test_gem_cnn_commutes_with_the_icosphere_symmetries():
     assert errors["gat"] < 1e-10
 
 
+def _random_rotation_error(model: torch.nn.Module, mesh: Mesh, rotation: Tensor) -> float:
+    """Relative error of "turn the input, get the turned output" for a rotation of no symmetry."""
+    v = mesh.vertices
+    with torch.no_grad():
+        y = model(_smooth_signal(v), mesh)
+        y_turned = model(_smooth_signal(v @ rotation), mesh)              # input f(R^T v)
+    # ... should give at v what the original gave at R^T v (interpolated between vertices).
+    expected = _interpolate_on_sphere(mesh, y, v @ rotation)
+    return float((y_turned - expected).norm() / (y - y.mean(0)).norm())
+
+
 def test_gem_cnn_roughly_rotates_with_a_rotated_signal():
     mesh = icosphere(3, dtype=torch.float64)
-    v = mesh.vertices
     errors = {"gem": [], "naive": [], "gat": []}
     for _ in range(N_ROTATIONS):
         rotation = _random_rotation()
         for name, model in (("gem", GEMCNN(3, 2)), ("naive", _NaiveAnisotropicNet(3, 2)), ("gat", GAT(3, 2))):
-            with torch.no_grad():
-                y = model.double()(_smooth_signal(v), mesh)
-                y_turned = model(_smooth_signal(v @ rotation), mesh)     # input f(R^T v)
-            # ... should give at v what the original gave at R^T v (interpolated between vertices).
-            expected = _interpolate_on_sphere(mesh, y, v @ rotation)
-            errors[name].append(float((y_turned - expected).norm() / (y - y.mean(0)).norm()))
+            errors[name].append(_random_rotation_error(model.double(), mesh, rotation))
     gem_error, naive_error, gat_error = (sum(errors[k]) / N_ROTATIONS for k in ("gem", "naive", "gat"))
     print(f"relative rotation error, icosphere-3: GEM-CNN {gem_error:.3f}, naive {naive_error:.3f}, "
           f"GAT {gat_error:.3f}")
-    # What GEM leaves is the mesh's own irregularity (the ring weights follow the edge lengths),
-    # which an isotropic network shows as well; the naive one adds its arbitrary gauges.
-    assert gem_error < 0.25
-    assert naive_error > 1.5 * gem_error
+    # What GEM leaves is discretisation (uneven triangles: angles and relative edge lengths),
+    # which shrinks as the mesh refines; the naive net adds its arbitrary reference directions.
+    assert gem_error < 0.16
+    assert naive_error > 3 * gem_error
 
 
 def _only_element(conv: GEMConv, element: int) -> GEMConv:

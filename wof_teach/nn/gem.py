@@ -40,6 +40,7 @@ from .gem_geometry import DEFAULT_N_RINGS, GemGeometry, gem_geometry
 
 GEM_LAYERS, GEM_WIDTH, GEM_MAX_ORDER = 3, 16, 2  # appendix A.3 (about 86.2K parameters)
 GEM_N_SAMPLES = 7                                # regular nonlinearity samples (reference, order 2)
+VERTEX_BLOCK = 1024                              # vertices per block in GEMConv.forward
 
 Activation = Callable[[Tensor], Tensor]
 
@@ -207,28 +208,39 @@ class GEMLinear(nn.Module):
         # A bias may only move rho_0: a constant vector would pick a direction in every gauge.
         self.bias = nn.Parameter(torch.zeros(out_channels)) if bias else None
 
-    def forward(self, x: Tensor) -> Tensor:
+    def matrix(self) -> Tensor:
+        """(C_out, 2 M_out + 1, C_in, 2 M_in + 1) the map as one matrix, bias left out."""
         # b basis element, o/c out/in channel, k/m out/in component
-        w = torch.einsum("boc,bkm->okcm", self.weight, self.basis)   # (C_out, 2M_out+1, C_in, 2M_in+1)
+        return torch.einsum("boc,bkm->okcm", self.weight, self.basis)
+
+    def add_bias(self, y: Tensor) -> Tensor:
+        """y (V, C_out, 2 M_out + 1) with the bias added to rho_0 (unchanged without a bias)."""
+        if self.bias is None:
+            return y
+        return torch.cat([y[..., :1] + self.bias[:, None], y[..., 1:]], dim=-1)
+
+    def forward(self, x: Tensor) -> Tensor:
+        w = self.matrix()                                            # (C_out, k, C_in, m)
         y = x.flatten(1) @ w.flatten(2).flatten(0, 1).T              # (V, C_out (2M_out+1))
-        y = y.unflatten(1, w.shape[:2])                              # (V, C_out, 2M_out+1)
-        if self.bias is not None:
-            y = torch.cat([y[..., :1] + self.bias[:, None], y[..., 1:]], dim=-1)
-        return y
+        return self.add_bias(y.unflatten(1, w.shape[:2]))           # (V, C_out, 2M_out+1)
 
 
-def slot_operator(geometry: GemGeometry, in_order: int, out_order: int) -> Tensor:
+def slot_operator(geometry: GemGeometry, in_order: int, out_order: int,
+                  dtype: torch.dtype | None = None) -> Tensor:
     """Per vertex p and in-edge d (from q): features of q -> ring-weighted, averaged slots at p.
 
     Entry [p, d, m, (r, s, i)] = ring_w[e, r] / deg(p) * (slot matrix of edge e)[s, i, m] for the
     d-th edge e into p (`geometry.in_edges`), zero for padding. The slot matrix holds the slot
-    values of the unit inputs, transport included. Computed once per geometry and order pair.
+    values of the unit inputs, transport included. Computed once per geometry, order pair and
+    dtype (in the geometry's precision, then cast), so a float32 network on a float64 mesh does
+    not convert hundreds of MB on every call.
 
     Returns:
-        (V, D, 2 M_in + 1, R S 2) in the geometry's dtype.
+        (V, D, 2 M_in + 1, R S 2) in `dtype` (default: the geometry's).
     """
     per_geometry = _OPERATORS.setdefault(geometry, {})
-    if (in_order, out_order) not in per_geometry:
+    dtype = geometry.theta_rad.dtype if dtype is None else dtype
+    if (in_order, out_order, dtype) not in per_geometry:
         slot_mat = _slot_matrices(geometry.theta_rad, geometry.transport_rad, in_order,
                                   out_order)                                     # (E, m, S, 2)
         dst = geometry.edge_index[1]
@@ -237,12 +249,13 @@ def slot_operator(geometry: GemGeometry, in_order: int, out_order: int) -> Tenso
         # e edge, m input component, r ring, s slot, i slot entry
         edge_op = torch.einsum("emsi,er->emrsi", slot_mat, mean_w).flatten(2)   # (E, m, R S 2)
         edge_op = torch.cat([edge_op, edge_op.new_zeros(1, *edge_op.shape[1:])])  # row E: padding
-        per_geometry[(in_order, out_order)] = edge_op[geometry.in_edges]        # (V, D, m, R S 2)
-    return per_geometry[(in_order, out_order)]
+        per_geometry[(in_order, out_order, dtype)] = edge_op[geometry.in_edges].to(dtype)
+    return per_geometry[(in_order, out_order, dtype)]                            # (V, D, m, J)
 
 
 # One entry per live geometry (they compare by identity), dropped with it.
-_OPERATORS: weakref.WeakKeyDictionary[GemGeometry, dict[tuple[int, int], Tensor]] = (
+# Keys (M_in, M_out, dtype).
+_OPERATORS: weakref.WeakKeyDictionary[GemGeometry, dict[tuple[int, int, torch.dtype], Tensor]] = (
     weakref.WeakKeyDictionary())
 
 
@@ -285,17 +298,26 @@ class GEMConv(nn.Module):
                              f"n_rings={self.n_rings})")
         # Transport x_q into p's gauge first (inside the operator), else y depends on the gauge.
         # J = R S 2 numbers per channel: ring, slot, slot entry.
-        ops = slot_operator(geometry, self.in_order, self.out_order).to(x.dtype)  # (V, D, m, J)
+        ops = slot_operator(geometry, self.in_order, self.out_order, x.dtype)  # (V, D, m, J)
         n_vertices, n_channels, n_in = x.shape
         x_t = torch.cat([x.transpose(1, 2), x.new_zeros(1, n_in, n_channels)])   # (V+1, m, C)
         src = torch.cat([geometry.edge_index[0], geometry.edge_index.new_tensor([n_vertices])])
-        x_nbr = x_t[src[geometry.in_edges]]                     # (V, D, m, C), padding -> row V
-        # slots[p] = sum over in-edges d and components m of ops[p, d, m]^T x_q: one bmm.
-        slots = ops.flatten(1, 2).transpose(1, 2) @ x_nbr.flatten(1, 2)          # (V, J, C)
+        neighbours = src[geometry.in_edges]                     # (V, D), padding -> row V
         # r ring, b basis element, o/c out/in channel, s slot, i slot entry, k out component
         w = torch.einsum("rboc,bsik->rsicok", self.weight, self.route)  # (R, S, 2, C, C_out, k)
-        y = slots.flatten(1) @ w.flatten(0, 3).flatten(1)                         # (V, C_out k)
-        return y.unflatten(1, w.shape[-2:]) + self.self_interaction(x)           # (V, C_out, k)
+        w_self = self.self_interaction.matrix().flatten(2).flatten(0, 1).T     # (C m, C_out k)
+        # Vertex blocks keep every intermediate a few MB, so the cost stays linear in V (one
+        # pass over 40K vertices at once spills the caches and pays for fresh pages).
+        blocks = []
+        for start in range(0, n_vertices, VERTEX_BLOCK):
+            rows = slice(start, start + VERTEX_BLOCK)
+            x_nbr = x_t[neighbours[rows]]                                        # (B, D, m, C)
+            # slots[p] = sum over in-edges d and components m of ops[p, d, m]^T x_q: one bmm.
+            slots = ops[rows].flatten(1, 2).transpose(1, 2) @ x_nbr.flatten(1, 2)  # (B, J, C)
+            blocks.append(slots.flatten(1) @ w.flatten(0, 3).flatten(1)
+                          + x[rows].flatten(1) @ w_self)                         # (B, C_out k)
+        y = torch.cat(blocks).unflatten(1, w.shape[-2:])                         # (V, C_out, k)
+        return self.self_interaction.add_bias(y)
 
 
 class RegularNonlinearity(nn.Module):

@@ -40,7 +40,7 @@ class GemGeometry:
     theta_rad: Tensor      # (E,) log-map angle: direction of q - p in p's gauge, in (-pi, pi]
     r: Tensor              # (E,) log-map distance |q - p| (edge length), in the vertex unit
     transport_rad: Tensor  # (E,) parallel transport g_{q->p}: angle a in q's gauge -> a + g in p's
-    ring_w: Tensor         # (E, n_rings) tent weights of r on rings at k r_max / (n_rings - 1)
+    ring_w: Tensor         # (E, n_rings) tent weights of r / (p's mean edge length), see `ring_weights`
     normals: Tensor        # (V, 3) unit area-weighted vertex normals
     gauge_x: Tensor        # (V, 3) unit tangent x-axis of each gauge, towards the reference neighbour
 
@@ -165,7 +165,12 @@ def compute_gem_geometry(mesh: Mesh, *, n_rings: int = DEFAULT_N_RINGS) -> GemGe
 
     Args:
         mesh: a triangle mesh; its `edge_index` (2, E) becomes the geometry's edges, in order.
-        n_rings: radial rings of the kernel (see `ring_weights`).
+        n_rings: radial rings of the kernel (see `ring_weights`). The rings see each edge's
+            length relative to the mean length of the edges into its target, so they do not
+            follow the icosphere's slow variation of triangle size (about 0.8x to 1.2x the mean,
+            at the scale of the 20 base faces, at every level). With absolute lengths a random
+            GEM-CNN's output followed a rotated input to 0.13 relative error at icosphere 4,
+            0.17 at 3; with relative ones 0.06 and 0.12 (see the random-rotation test).
 
     Returns:
         GemGeometry in the mesh vertices' dtype.
@@ -185,6 +190,8 @@ def compute_gem_geometry(mesh: Mesh, *, n_rings: int = DEFAULT_N_RINGS) -> GemGe
     d = vertices[src] - vertices[dst]                                  # (E, 3)
     theta_rad = torch.atan2((d * gauge_y[dst]).sum(1), (d * gauge_x[dst]).sum(1))  # (E,)
     r = d.norm(dim=1)                                                  # (E,)
+    degree = torch.bincount(dst, minlength=len(vertices)).to(r)        # (V,)
+    local_mean_length = (torch.zeros_like(degree).index_add_(0, dst, r) / degree)[dst]  # (E,)
 
     # Transport: carry q's x-axis into p's tangent plane, then read its angle in p's gauge.
     n_dot = (normals[src] * normals[dst]).sum(1)                       # (E,)
@@ -197,7 +204,7 @@ def compute_gem_geometry(mesh: Mesh, *, n_rings: int = DEFAULT_N_RINGS) -> GemGe
     transport_rad = torch.atan2((x_moved * gauge_y[dst]).sum(1), (x_moved * gauge_x[dst]).sum(1))
 
     return GemGeometry(edge_index=edge_index, theta_rad=theta_rad, r=r,
-                       transport_rad=transport_rad, ring_w=ring_weights(r, n_rings),
+                       transport_rad=transport_rad, ring_w=ring_weights(r / local_mean_length, n_rings),
                        normals=normals, gauge_x=gauge_x)
 
 
