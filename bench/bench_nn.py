@@ -1,9 +1,9 @@
 """Benchmark: forward time of the graph networks at icosphere and tube levels 4, 5, 6 (CPU).
 
-Beside the paper's appendix table B (CPU): GAT icosphere-4 0.061 s, GEM-CNN icosphere-4 0.129 s.
-Target (issue "Ray encoders, GAT and GEM"): GEM-CNN icosphere-4 forward at most 60 ms on 2 cores,
-and cost growing at most linearly with the vertices. Geometry precompute is timed apart (it is
-cached per mesh). Medians of --repeat calls after a warm-up, inputs of 64 scalars per vertex.
+Beside the paper's appendix table B (CPU): GAT icosphere-4 0.061 s, GEM-CNN icosphere-4 0.129 s,
+GEM-UNet icosphere-4 0.215 s. Targets: GEM-CNN icosphere-4 forward at most 60 ms on 2 cores, cost
+growing at most linearly with the vertices; GEM-UNet icosphere-4 at most 100 ms. Geometry
+precompute is timed apart (it is cached per mesh). Medians of --repeat calls after a warm-up, inputs of 64 scalars per vertex.
 
     .venv/bin/python bench/bench_nn.py [--repeat 11]
 """
@@ -17,9 +17,11 @@ import torch
 from timing import median_ms
 
 from wof_teach import priors
-from wof_teach.nn import GAT
+from wof_teach.nn import GAT, GEMCNN, GEMUNet
+from wof_teach.nn.gem_geometry import compute_gem_geometry
 
-PAPER_CPU_S = {("GAT", "icosphere", 4): 0.061, ("GEM-CNN", "icosphere", 4): 0.129}
+PAPER_CPU_S = {("GAT", "icosphere", 4): 0.061, ("GEM-CNN", "icosphere", 4): 0.129,
+               ("GEM-UNet", "icosphere", 4): 0.215}
 IN_CHANNELS = 64
 
 
@@ -35,13 +37,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=11)
     args = parser.parse_args()
-    models = {"GAT": GAT(IN_CHANNELS, 1)}
-    try:
-        from wof_teach.nn import GEMCNN
-        from wof_teach.nn.gem_geometry import compute_gem_geometry
-        models["GEM-CNN"] = GEMCNN(IN_CHANNELS, 1)
-    except ImportError:
-        compute_gem_geometry = None
+    models = {"GAT": GAT(IN_CHANNELS, 1), "GEM-CNN": GEMCNN(IN_CHANNELS, 1),
+              "GEM-UNet": GEMUNet(IN_CHANNELS, 1)}
     print(f"{torch.get_num_threads()} threads; parameters: "
           + ", ".join(f"{k} {sum(p.numel() for p in m.parameters())}" for k, m in models.items()))
     base = {}
@@ -58,8 +55,7 @@ def main() -> None:
             paper = PAPER_CPU_S.get((name, kind, level))
             row += f" | {name} {ms:8.1f} ms ({per_vertex:.2f}x per vertex vs level 4"
             row += f"; paper {1e3 * paper:.0f} ms)" if paper else ")"
-        if compute_gem_geometry is not None:
-            row += f" | GEM geometry {median_ms(lambda: compute_gem_geometry(mesh), 3):.1f} ms"
+        row += f" | GEM geometry {median_ms(lambda: compute_gem_geometry(mesh), 3):.1f} ms"
         print(row)
 
 

@@ -1,12 +1,16 @@
 """Neural networks of the method: ray encoders and message passing on template meshes.
 
-Chapters "Ray encoders", "Message passing" and "Gauge equivariance". Every graph model is
+Chapters "Ray encoders", "Message passing", "Gauge equivariance" and "Multiresolution". Every graph model is
 built as Model(in_channels, out_channels, ...) and called as model(x, mesh) with x (V, C)."""
 
 from .encoder import SPHERE_BLOCKS, TUBE_BLOCKS, RayBlock, RayEncoder
 from .gat import GAT, GCN
 from .gem import GEMCNN, GEMConv, GEMResBlock, RegularNonlinearity
 from .gem_geometry import GemGeometry, gem_geometry
+from .pool import PoolGeometry, pool, pool_geometry, unpool
+from .unet import GEMUNet, MultiresGeometry, multires_geometry, unet_levels
 
-__all__ = ["GAT", "GCN", "GEMCNN", "GEMConv", "GEMResBlock", "GemGeometry", "RayBlock", "RayEncoder",
-           "RegularNonlinearity", "SPHERE_BLOCKS", "TUBE_BLOCKS", "gem_geometry"]
+__all__ = ["GAT", "GCN", "GEMCNN", "GEMConv", "GEMResBlock", "GEMUNet", "GemGeometry",
+           "MultiresGeometry", "PoolGeometry", "RayBlock", "RayEncoder", "RegularNonlinearity",
+           "SPHERE_BLOCKS", "TUBE_BLOCKS", "gem_geometry", "multires_geometry", "pool",
+           "pool_geometry", "unet_levels", "unpool"]
