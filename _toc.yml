@@ -12,6 +12,7 @@ parts:
       - file: book/04_ray_encoders
       - file: book/05_message_passing
       - file: book/06_gauge_equivariance
+      - file: book/07_multiresolution
   - caption: For authors
     chapters:
       - file: book/CONTRIBUTING

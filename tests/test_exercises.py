@@ -192,3 +192,38 @@ def test_rotate_features_checker_catches_order_two_turning_like_order_one():
 
     result = exercises.check_rotate_features(one_speed)
     assert not result and "twice as fast" in result.hint
+
+
+def test_pool_mean_checker_accepts_the_library_pool_on_scalars():
+    import torch
+
+    from wof_teach.nn.pool import PoolGeometry, pool
+
+    def library(x, parent, n_coarse):
+        geometry = PoolGeometry(parent=parent, transport_rad=torch.zeros(len(parent), dtype=x.dtype),
+                                n_coarse=n_coarse)
+        return pool(x[:, :, None], geometry)[:, :, 0]
+
+    assert exercises.check_pool_mean(library)
+
+
+def test_pool_mean_checker_catches_a_sum():
+    import torch
+
+    result = exercises.check_pool_mean(
+        lambda x, parent, n: x.new_zeros(n, x.shape[1]).index_add_(0, parent, x))
+    assert not result and "(1 + 2 + 4) / 3" in result.hint
+
+
+def test_unpool_vectors_checker_accepts_the_library_unpool():
+    from wof_teach.nn.pool import PoolGeometry, unpool
+
+    assert exercises.check_unpool_vectors(
+        lambda y, parent, g: unpool(y, PoolGeometry(parent=parent, transport_rad=g, n_coarse=len(y))))
+
+
+def test_unpool_vectors_checker_catches_the_forward_turn():
+    from wof_teach.nn.gem import rotate_features
+
+    result = exercises.check_unpool_vectors(lambda y, parent, g: rotate_features(y[parent], g))
+    assert not result and "-transport" in result.hint

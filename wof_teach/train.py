@@ -103,7 +103,8 @@ def fit_sphere(model: SphereModel, subject: io.Subject, structure: str, landmark
             rays = caster.sample(origins.float(), directions.float(), config.n_samples, step_mm)
             target = raycast.radii_from_mask(mask, affine, origins, directions, max_mm=length_mm,
                                              step_mm=min(0.25, step_mm / 2)).radii_mm / length_mm
-        prediction = model(rays, Mesh(directions.float(), mesh.faces))      # the turned template
+        # The turned template; its hierarchy (indices only) still holds, for GEM-UNet's pooling.
+        prediction = model(rays, Mesh(directions.float(), mesh.faces, hierarchy=mesh.hierarchy))
         loss = (prediction - target.float()).abs().mean()
         optimiser.zero_grad()
         loss.backward()
@@ -128,7 +129,8 @@ def predict_sphere(model: SphereModel, subject: io.Subject, landmark: str,
     caster = raycast.RayCaster(torch.as_tensor(subject.image_hu, dtype=torch.float32),
                                torch.as_tensor(subject.affine, dtype=torch.float64))
     rays = caster.sample(origins.float(), directions.float(), config.n_samples, config.step_mm)
-    fraction = model(rays, Mesh(directions.float(), template.faces)).double().clamp(min=0.0)
+    fraction = model(rays, Mesh(directions.float(), template.faces, hierarchy=template.hierarchy))
+    fraction = fraction.double().clamp(min=0.0)
     radii_mm = fraction * config.n_samples * config.step_mm
     mesh = mesh_from_radii(template, origins, directions, radii_mm)
     return mesh, voxelize(mesh, subject.affine, subject.shape)
