@@ -238,8 +238,7 @@ def test_shipped_checkpoint_beats_both_baselines_on_held_out_phantoms():
     assert not {str(s) for s in seeds} & set(record["data"]["train_seeds"])
     spacing = np.full(3, record["data"]["spacing_mm"])
     sources = [pretrain.ray_source(make_subject("heart", s, spacing_mm=spacing)[0]) for s in seeds]
-    config = pretrain.PretrainConfig(**{**record["pretrain"], "betas": tuple(record["pretrain"]["betas"]),
-                                        "scale_range": tuple(record["pretrain"]["scale_range"])})
+    config = pretrain.settings_from_record(record)
     views = pretrain.landmark_views(sources, config, n_views=4, seed=11)
     errors = pretrain.reconstruction_errors(mae.load_pretrained("teach"), views, record["mean_ray"],
                                             config.mask_ratio, seed=11)

@@ -1,9 +1,16 @@
 """Make the shipped spherical-MAE checkpoint, wof_teach/checkpoints/mae_teach.pt, from phantoms.
 
 Generates heart phantoms with data_synth (cached in --cache, reused when present), pretrains the
-`teach` config on rays from their pericardium landmarks (pretrain.TEACH: 600 steps of 8 augmented
-views, icosphere level 4, 2562 rays x 256 samples x 0.5 mm), then scores masked-ray
-reconstruction on held-out phantoms beside two baselines and prints it all. Anyone can rerun it:
+`teach` config on rays from their pericardium landmarks (pretrain.TEACH: batches of 8 augmented
+views, 256 samples x 0.5 mm per ray, icosphere level 3 = 642 rays, 95% hidden), then scores
+masked-ray reconstruction on held-out phantoms beside two baselines and prints it all.
+
+Level 3, not the paper's 4: on one free core of this 2-core machine a level-4 step (2562 rays,
+batch 8) took 1.6 s against 0.22 s at level 3, and after 100 level-4 steps the model had only
+learned the mean ray; the minutes the script may take buy ~7x more level-3 steps. The harmonic
+positions are continuous, so the encoder embeds level-4 rays all the same. One torch thread by
+default: with another process on the second core, casting 8 views took 0.63 s on 2 threads and
+0.07 s on 1. Anyone can rerun it:
 
     .venv/bin/python tools/make_mae_checkpoint.py                  # about 12 minutes on 2 CPU cores
     .venv/bin/python tools/make_mae_checkpoint.py --steps 20 --out /tmp/try.pt   # a quick look
@@ -18,7 +25,7 @@ from __future__ import annotations
 import argparse
 import tempfile
 import time
-from dataclasses import asdict, replace
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -53,14 +60,16 @@ def folder_mb(folders: list[Path]) -> float:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--n-train", type=int, default=32)
+    parser.add_argument("--n-train", type=int, default=8)
     parser.add_argument("--n-heldout", type=int, default=4)
     parser.add_argument("--spacing-mm", type=float, default=1.5)
     parser.add_argument("--steps", type=int, default=pretrain.TEACH.steps)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--cache", type=Path, default=Path(tempfile.gettempdir()) / "wof_mae_phantoms")
     parser.add_argument("--out", type=Path, default=OUT)
+    parser.add_argument("--threads", type=int, default=1, help="torch threads (see the docstring)")
     args = parser.parse_args()
+    torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)
 
     t = time.perf_counter()
@@ -87,7 +96,7 @@ def main() -> None:
     for name, value in errors._asdict().items():
         print(f"  {name:16s} {value:.4f}")
 
-    record = {**mae.model_record(model), "pretrain": pretrain._plain(asdict(config)), "step": config.steps,
+    record = {**mae.model_record(model), "pretrain": pretrain.settings_record(config), "step": config.steps,
               "mean_ray": mean, "heldout_mse": errors._asdict(),
               "data": {"kind": KIND, "spacing_mm": args.spacing_mm,
                        "train_seeds": [str(s) for s in subject_seeds(TRAIN_COHORT_SEED, args.n_train)],

@@ -56,7 +56,8 @@ CONFIGS: dict[str, MAEConfig] = {
     # ViT-S encoder (21.4M) and the table's decoder: 4 blocks, width 64, 6 heads of width 64 (~0.5M)
     "paper": MAEConfig("paper", n_samples=256, width=384, depth=12, heads=6, head_width=64,
                        decoder_width=64, decoder_depth=4, decoder_heads=6, decoder_head_width=64),
-    # small enough to pretrain on two CPU cores in minutes (tools/make_mae_checkpoint.py)
+    # 0.84M encoder + 0.13M decoder: pretrains on two CPU cores in minutes, a 3.9 MB checkpoint
+    # (tools/make_mae_checkpoint.py); the decoder's 2 heads of 32 over every ray are most of a step
     "teach": MAEConfig("teach", n_samples=256, width=128, depth=4, heads=4, head_width=32,
                        decoder_width=64, decoder_depth=2, decoder_heads=2, decoder_head_width=32),
 }

@@ -3,6 +3,10 @@
 Chapter "Spherical MAE" (appendix A.2). World mm. Every training sample is one view: a subject,
 a seed moved off its landmark, a uniformly random rotation and a scale; the view's rays are cast
 on the fly from volumes held in memory. Runs data-parallel under torchrun (torch.distributed).
+
+Rays go along the template directions turned by the view's rotation, but each token's position
+stays its template direction: the rotation turns the image under a fixed sphere, exactly as
+train.fit_sphere feeds rays to mae.FrozenMAEEncoder (template order, fixed positions).
 """
 
 from __future__ import annotations
@@ -63,8 +67,10 @@ class PretrainConfig:
             raise ValueError(f"scale_range must be (low, high) with 0 < low <= high, got {self.scale_range}")
 
 
-# The teach numbers come from timing tools/make_mae_checkpoint.py on two CPU cores.
-TEACH = PretrainConfig(steps=600, batch_size=8, learning_rate=1e-3, warmup_steps=40, t0_steps=560, t_mult=2)
+# Teach: timed with tools/make_mae_checkpoint.py on two shared CPU cores. Level 3 (642 rays): a
+# level-4 step cost 7x more; one cosine cycle (the paper's 7 doubling cycles need ~5000 epochs).
+TEACH = PretrainConfig(steps=2000, batch_size=8, learning_rate=1e-3, warmup_steps=20, t0_steps=1980,
+                       t_mult=2, level=3)
 PAPER_EPOCHS = dict(warmup=40, t0=40, t_mult=2, cycles=7)   # appendix A.2, in epochs
 PAPER_BATCH, PAPER_LR = 16, 1.5e-4
 
@@ -236,7 +242,6 @@ def pretrain(model: mae.SphereMAE, sources: Sequence[RaySource], config: Pretrai
                          f"{model.config.n_samples} samples per ray")
     device = next(model.parameters()).device
     directions = icosphere(config.level).sphere.directions                              # (R, 3)
-    net = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
     optimiser = torch.optim.AdamW(model.parameters(), lr=config.learning_rate, betas=config.betas,
                                   weight_decay=config.weight_decay)
     schedule = torch.optim.lr_scheduler.LambdaLR(
@@ -244,10 +249,12 @@ def pretrain(model: mae.SphereMAE, sources: Sequence[RaySource], config: Pretrai
     start, losses = 0, []
     if resume:
         start, losses = _restore(out, model, optimiser, schedule, config)
+    # DDP copies rank 0's weights to every rank here, then averages gradients in backward()
+    net = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
     per_rank = config.batch_size // world
     bar = tqdm(range(start, config.steps), initial=start, total=config.steps, desc="pretrain MAE",
                disable=not progress or rank != 0)
-    t0 = _now()
+    t0 = time.perf_counter()
     model.train()
     for step in bar:
         rays, visible_ids = draw_batch(sources, directions, config, step,
@@ -265,7 +272,7 @@ def pretrain(model: mae.SphereMAE, sources: Sequence[RaySource], config: Pretrai
         if out is not None and rank == 0 and (done % save_every == 0 or done == config.steps):
             save_checkpoint(training_record(model, optimiser, schedule, config, done, losses, world), out)
     bar.close()
-    return PretrainLog(losses, _now() - t0)
+    return PretrainLog(losses, time.perf_counter() - t0)
 
 
 def _global_mean(value: Tensor, world: int) -> float:
@@ -275,10 +282,6 @@ def _global_mean(value: Tensor, world: int) -> float:
         dist.all_reduce(value)
         value /= world
     return float(value)
-
-
-def _now() -> float:
-    return time.perf_counter()
 
 
 # --- checkpoints ------------------------------------------------------------------------------
@@ -291,14 +294,20 @@ def training_record(model: mae.SphereMAE, optimiser: torch.optim.Optimizer,
     The random state is (config.seed, step): every sample draws from view_generator(seed, step, i),
     so resuming at `step` continues the very same stream without a saved generator.
     """
-    return {**mae.model_record(model), "pretrain": _plain(asdict(config)), "step": step,
+    return {**mae.model_record(model), "pretrain": settings_record(config), "step": step,
             "optimizer": optimiser.state_dict(), "scheduler": schedule.state_dict(),
             "losses": list(losses), "world_size": world_size}
 
 
-def _plain(values: dict[str, Any]) -> dict[str, Any]:
-    """Tuples as lists, so a record compares equal after a torch.save / torch.load round trip."""
-    return {k: list(v) if isinstance(v, tuple) else v for k, v in values.items()}
+def settings_record(config: PretrainConfig) -> dict[str, Any]:
+    """The settings as a plain dict, tuples as lists (as they read back from a checkpoint)."""
+    return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(config).items()}
+
+
+def settings_from_record(record: dict[str, Any]) -> PretrainConfig:
+    """The PretrainConfig a checkpoint was made with (its "pretrain" entry)."""
+    values = dict(record["pretrain"])
+    return PretrainConfig(**{**values, "betas": tuple(values["betas"]), "scale_range": tuple(values["scale_range"])})
 
 
 def save_checkpoint(record: dict[str, Any], path: str | Path) -> Path:
@@ -319,7 +328,7 @@ def check_resumable(record: dict[str, Any], config: PretrainConfig, path: str | 
     saved = record.get("pretrain")
     if saved is None or "optimizer" not in record:
         raise ValueError(f"{path}: holds weights only (no optimiser state); it cannot be resumed")
-    now = _plain(asdict(config))
+    now = settings_record(config)
     wrong = [f"{f.name}={saved.get(f.name)!r} in the file, {now[f.name]!r} now" for f in fields(config)
              if f.name != "steps" and saved.get(f.name) != now[f.name]]
     if wrong:
