@@ -223,3 +223,23 @@ def test_ray_casting_chapter_renders_its_3d_views(browser):
     page.screenshot(path=str(SHOTS / "raycast_full.png"), full_page=True)
     page.close()
     assert log["remote"] == [] and log["failed"] == [] and log["page_errors"] == []
+
+
+@pytest.mark.parametrize("chapter", ["04_ray_encoders", "05_message_passing",
+                                     "06_gauge_equivariance", "07_multiresolution"])
+def test_network_chapters_load_offline_and_draw_their_views(browser, chapter):
+    page, log = _open(browser, _built(HTML / "book" / f"{chapter}.html").as_uri())
+    page.wait_for_load_state("load")
+    page.wait_for_timeout(1500)
+    frames = page.locator("iframe.wof-view-3d")
+    for i in range(frames.count()):
+        frames.nth(i).scroll_into_view_if_needed()
+        page.wait_for_timeout(500)
+        std, ink = _not_blank(frames.nth(i).screenshot(path=str(SHOTS / f"{chapter}_3d_{i}.png")))
+        assert ink > 0.05, f"{chapter}: 3D view {i} is empty (ink {ink:.3f}); vtk.js errors: {log['view_errors']}"
+    sliders = page.locator(".wof-image-slider img")
+    for i in range(sliders.count()):
+        assert sliders.nth(i).get_attribute("src").startswith("data:image/png;base64,")
+    page.screenshot(path=str(SHOTS / f"{chapter}_full.png"), full_page=True)
+    page.close()
+    assert log["remote"] == [] and log["failed"] == [] and log["page_errors"] == []
