@@ -227,3 +227,28 @@ def test_unpool_vectors_checker_catches_the_forward_turn():
 
     result = exercises.check_unpool_vectors(lambda y, parent, g: rotate_features(y[parent], g))
     assert not result and "-transport" in result.hint
+
+
+def test_masked_mse_checker_accepts_the_library_loss():
+    from wof_teach.mae import masked_mse
+
+    assert exercises.check_masked_mse(masked_mse)
+
+
+def test_masked_mse_checker_catches_a_loss_over_every_ray():
+    result = exercises.check_masked_mse(lambda p, t, h: (p - t).square().mean())
+    assert not result and "must not count" in result.hint
+
+
+def test_nearest_visible_checker_accepts_the_library_baseline():
+    from wof_teach.pretrain import nearest_visible
+
+    assert exercises.check_nearest_visible(lambda r, d, v: nearest_visible(r[None], d, v[None])[0])
+
+
+def test_nearest_visible_checker_catches_the_farthest_ray():
+    def farthest(rays, directions, visible):
+        return rays[visible[(directions @ directions[visible].T).argmin(dim=1)]]
+
+    result = exercises.check_nearest_visible(farthest)
+    assert not result and "closer to x" in result.hint
