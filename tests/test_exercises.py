@@ -174,7 +174,7 @@ def test_receptive_field_checker_catches_ignored_strides():
 
 
 def test_rotate_features_checker_accepts_the_library_rho():
-    from wof_teach.nn.gem import rotate_features
+    from wof_teach.nn.gem_kernel import rotate_features
 
     assert exercises.check_rotate_features(rotate_features)
 
@@ -223,7 +223,7 @@ def test_unpool_vectors_checker_accepts_the_library_unpool():
 
 
 def test_unpool_vectors_checker_catches_the_forward_turn():
-    from wof_teach.nn.gem import rotate_features
+    from wof_teach.nn.gem_kernel import rotate_features
 
     result = exercises.check_unpool_vectors(lambda y, parent, g: rotate_features(y[parent], g))
     assert not result and "-transport" in result.hint

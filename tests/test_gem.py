@@ -11,8 +11,8 @@ import pytest
 import torch
 from torch import Tensor
 
-from wof_teach.nn.gem import (GEMCNN, GEMConv, GEMLinear, GEMResBlock, RegularNonlinearity,
-                              kernel_basis, n_components, rotate_features, self_interaction_basis)
+from wof_teach.nn.gem import GEMCNN, GEMConv, GEMLinear, GEMResBlock, RegularNonlinearity
+from wof_teach.nn.gem_kernel import kernel_basis, n_components, rotate_features, self_interaction_basis
 from wof_teach.nn.gem_geometry import (GemGeometry, change_gauges, compute_gem_geometry, gem_geometry,
                                        ring_weights)
 from wof_teach.nn.gat import GAT

@@ -12,7 +12,8 @@ import torch
 from torch import Tensor
 
 from wof_teach.nn import GEMUNet, multires_geometry, unet_levels
-from wof_teach.nn.gem import GEM_N_SAMPLES, rotate_features
+from wof_teach.nn.gem import GEM_N_SAMPLES
+from wof_teach.nn.gem_kernel import rotate_features
 from wof_teach.nn.gem_geometry import change_gauges, gem_geometry
 from wof_teach.nn.pool import change_pool_gauges, pool, pool_geometry, unpool
 from wof_teach.nn.unet import MultiresGeometry

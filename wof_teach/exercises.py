@@ -307,7 +307,7 @@ def check_rotate_features(fn: Callable[..., Any]) -> CheckResult:
     """
     import torch
 
-    from wof_teach.nn.gem import rotate_features
+    from wof_teach.nn.gem_kernel import rotate_features
 
     quarter = torch.tensor([np.pi / 2], dtype=torch.float64)
     x1 = torch.tensor([[[5.0, 1.0, 0.0]]], dtype=torch.float64)          # order 1: (rho0, cos, sin)
@@ -358,7 +358,7 @@ def check_unpool_vectors(fn: Callable[..., Any]) -> CheckResult:
     vertex gets its parent's order-1 features turned back into its own gauge, rho(-g_{i->c})."""
     import torch
 
-    from wof_teach.nn.gem import rotate_features
+    from wof_teach.nn.gem_kernel import rotate_features
 
     y = torch.tensor([[[2.0, 1.0, 0.0]]], dtype=torch.float64)         # one coarse vertex
     parent = torch.tensor([0, 0])

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from .gem import rotate_features
+from .gem_kernel import rotate_features
 from .gem_geometry import GemGeometry, rotate_onto
 
 
