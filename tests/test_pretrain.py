@@ -24,7 +24,6 @@ TINY_RUN = pretrain.PretrainConfig(steps=4, batch_size=4, learning_rate=1e-3, wa
                                    mask_ratio=0.75, level=1, n_samples=16, step_mm=2.0, shift_mm=4.0)
 SHELL_MM = 12.0
 BIN = Path(sys.executable).parent
-HELDOUT_COHORT_SEED = 7007          # tools/make_mae_checkpoint.py holds these phantoms out
 
 
 def shell_subject(seed: int = 0) -> io.Subject:
@@ -230,18 +229,31 @@ def test_pretrain_command_under_torchrun(data_dir, tmp_path):
 
 # --- the shipped checkpoint ---------------------------------------------------------------------
 
+def checkpoint_script():
+    """tools/make_mae_checkpoint.py as a module (its constants say how the checkpoint was scored)."""
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[1] / "tools" / "make_mae_checkpoint.py"
+    spec = importlib.util.spec_from_file_location("make_mae_checkpoint", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
 def test_shipped_checkpoint_beats_both_baselines_on_held_out_phantoms():
     from data_synth.cohort import make_subject, subject_seeds
 
+    script = checkpoint_script()
     record = mae.read_checkpoint(mae.pretrained_path("teach"))
-    seeds = subject_seeds(HELDOUT_COHORT_SEED, 2)
+    seeds = subject_seeds(script.HELDOUT_COHORT_SEED, 4)
     assert not {str(s) for s in seeds} & set(record["data"]["train_seeds"])
     spacing = np.full(3, record["data"]["spacing_mm"])
     sources = [pretrain.ray_source(make_subject("heart", s, spacing_mm=spacing)[0]) for s in seeds]
     config = pretrain.settings_from_record(record)
-    views = pretrain.landmark_views(sources, config, n_views=4, seed=11)
+    views = pretrain.landmark_views(sources, config, script.HELDOUT_VIEWS_PER_SUBJECT * 4, script.EVAL_SEED)
     errors = pretrain.reconstruction_errors(mae.load_pretrained("teach"), views, record["mean_ray"],
-                                            config.mask_ratio, seed=11)
+                                            config.mask_ratio, seed=script.EVAL_SEED)
+    assert errors.mae == pytest.approx(record["heldout_mse"]["mae"], rel=1e-3)    # the script's own score
     assert errors.mae < errors.nearest_visible, errors
     assert errors.mae <= 0.5 * errors.mean_ray, errors
 

@@ -12,7 +12,7 @@ positions are continuous, so the encoder embeds level-4 rays all the same. One t
 default: with another process on the second core, casting 8 views took 0.63 s on 2 threads and
 0.07 s on 1. Anyone can rerun it:
 
-    .venv/bin/python tools/make_mae_checkpoint.py                  # about 12 minutes on 2 CPU cores
+    .venv/bin/python tools/make_mae_checkpoint.py                  # about 13 minutes on 2 CPU cores (11 of them pretraining)
     .venv/bin/python tools/make_mae_checkpoint.py --steps 20 --out /tmp/try.pt   # a quick look
 
 The checkpoint keeps the weights only (no optimiser state, so it stays small and cannot be

@@ -68,8 +68,10 @@ class PretrainConfig:
 
 
 # Teach: timed with tools/make_mae_checkpoint.py on two shared CPU cores. Level 3 (642 rays): a
-# level-4 step cost 7x more; one cosine cycle (the paper's 7 doubling cycles need ~5000 epochs).
-TEACH = PretrainConfig(steps=2000, batch_size=8, learning_rate=1e-3, warmup_steps=20, t0_steps=1980,
+# level-4 step cost 7x more. Warm-up, then two of the paper's doubling cycles (1000 + 2000 steps);
+# the paper's seven need 127 T_0. Masked-ray loss stalls near the mean ray for ~1000 steps, then
+# drops once the decoder's attention finds the nearby visible rays.
+TEACH = PretrainConfig(steps=3000, batch_size=8, learning_rate=1e-3, warmup_steps=20, t0_steps=2980,
                        t_mult=2, level=3)
 PAPER_EPOCHS = dict(warmup=40, t0=40, t_mult=2, cycles=7)   # appendix A.2, in epochs
 PAPER_BATCH, PAPER_LR = 16, 1.5e-4
