@@ -198,6 +198,7 @@ def test_pretrain_command_writes_a_checkpoint(data_dir, tmp_path, capsys):
 @pytest.mark.parametrize("args, message", [
     (["--data", "{tmp}/nowhere"], "nowhere: no such folder"),
     (["--data", "{tmp}"], "holds no image.nii.gz and no subject folders"),
+    (["--data", "{data}/s0/image.nii.gz"], "image.nii.gz: is a file; --data takes subject folders"),
     (["--data", "{data}", "--mask-ratio", "1.5"], "mask_ratio must be in (0, 1), got 1.5"),
     (["--data", "{data}", "--steps", "0"], "steps must be at least 1, got 0"),
     (["--data", "{data}", "--resume"], "--resume needs this checkpoint, and there is none"),

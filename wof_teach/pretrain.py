@@ -128,6 +128,8 @@ def subject_folders(paths: Sequence[str | Path]) -> list[Path]:
     """Every subject folder named: a folder holding image.nii.gz, or a folder of such folders."""
     found: list[Path] = []
     for p in map(Path, paths):
+        if p.is_file():
+            raise io.SubjectError(f"{p}: is a file; --data takes subject folders (here {p.parent}?) or folders of them")
         if not p.is_dir():
             raise io.SubjectError(f"{p}: no such folder (--data takes subject folders or folders of them)")
         inner = [p] if (p / io.IMAGE_FILE).is_file() else sorted(c for c in p.iterdir()
