@@ -13,6 +13,9 @@ parts:
       - file: book/05_message_passing
       - file: book/06_gauge_equivariance
       - file: book/07_multiresolution
+  - caption: Pretraining
+    chapters:
+      - file: book/08_spherical_mae
   - caption: For authors
     chapters:
       - file: book/CONTRIBUTING

@@ -226,7 +226,8 @@ def test_ray_casting_chapter_renders_its_3d_views(browser):
 
 
 @pytest.mark.parametrize("chapter", ["04_ray_encoders", "05_message_passing",
-                                     "06_gauge_equivariance", "07_multiresolution"])
+                                     "06_gauge_equivariance", "07_multiresolution",
+                                     "08_spherical_mae"])
 def test_network_chapters_load_offline_and_draw_their_views(browser, chapter):
     page, log = _open(browser, _built(HTML / "book" / f"{chapter}.html").as_uri())
     page.wait_for_load_state("load")
