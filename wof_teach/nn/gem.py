@@ -49,21 +49,14 @@ class GEMLinear(nn.Module):
         # A bias may only move rho_0: a constant vector would pick a direction in every gauge.
         self.bias = nn.Parameter(torch.zeros(out_channels)) if bias else None
 
-    def matrix(self) -> Tensor:
-        """(C_out, 2 M_out + 1, C_in, 2 M_in + 1) the map as one matrix, bias left out."""
-        # b basis element, o/c out/in channel, k/m out/in component
-        return torch.einsum("boc,bkm->okcm", self.weight, self.basis)
-
-    def add_bias(self, y: Tensor) -> Tensor:
-        """y (V, C_out, 2 M_out + 1) with the bias added to rho_0 (unchanged without a bias)."""
-        if self.bias is None:
-            return y
-        return torch.cat([y[..., :1] + self.bias[:, None], y[..., 1:]], dim=-1)
-
     def forward(self, x: Tensor) -> Tensor:
-        w = self.matrix()                                            # (C_out, k, C_in, m)
+        # b basis element, o/c out/in channel, k/m out/in component
+        w = torch.einsum("boc,bkm->okcm", self.weight, self.basis)   # (C_out, 2M_out+1, C_in, 2M_in+1)
         y = x.flatten(1) @ w.flatten(2).flatten(0, 1).T              # (V, C_out (2M_out+1))
-        return self.add_bias(y.unflatten(1, w.shape[:2]))           # (V, C_out, 2M_out+1)
+        y = y.unflatten(1, w.shape[:2])                              # (V, C_out, 2M_out+1)
+        if self.bias is not None:
+            y = torch.cat([y[..., :1] + self.bias[:, None], y[..., 1:]], dim=-1)
+        return y
 
 
 def slot_operator(geometry: GemGeometry, in_order: int, out_order: int,
@@ -146,7 +139,7 @@ class GEMConv(nn.Module):
         neighbours = src[geometry.in_edges]                     # (V, D), padding -> row V
         # r ring, b basis element, o/c out/in channel, s slot, i slot entry, k out component
         w = torch.einsum("rboc,bsik->rsicok", self.weight, self.route)  # (R, S, 2, C, C_out, k)
-        w_self = self.self_interaction.matrix().flatten(2).flatten(0, 1).T     # (C m, C_out k)
+        w_flat = w.flatten(0, 3).flatten(1)                              # (R S 2 C, C_out k)
         # Vertex blocks keep every intermediate a few MB, so the cost stays linear in V (one
         # pass over 40K vertices at once spills the caches and pays for fresh pages).
         blocks = []
@@ -155,10 +148,9 @@ class GEMConv(nn.Module):
             x_nbr = x_t[neighbours[rows]]                                        # (B, D, m, C)
             # slots[p] = sum over in-edges d and components m of ops[p, d, m]^T x_q: one bmm.
             slots = ops[rows].flatten(1, 2).transpose(1, 2) @ x_nbr.flatten(1, 2)  # (B, J, C)
-            blocks.append(slots.flatten(1) @ w.flatten(0, 3).flatten(1)
-                          + x[rows].flatten(1) @ w_self)                         # (B, C_out k)
+            blocks.append(slots.flatten(1) @ w_flat)                             # (B, C_out k)
         y = torch.cat(blocks).unflatten(1, w.shape[-2:])                         # (V, C_out, k)
-        return self.self_interaction.add_bias(y)
+        return y + self.self_interaction(x)
 
 
 class RegularNonlinearity(nn.Module):

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
+from functools import cached_property
 
 import torch
 from torch import Tensor
@@ -35,7 +36,7 @@ class PoolGeometry:
     transport_rad: Tensor  # (V,) g_{i->c}: an angle a in i's gauge is a + g in its parent's
     n_coarse: int          # V_c
 
-    @property
+    @cached_property
     def n_children(self) -> Tensor:
         """(V_c,) how many fine vertices pool into each coarse vertex (>= 1 in a hierarchy)."""
         return torch.bincount(self.parent, minlength=self.n_coarse)
