@@ -11,12 +11,11 @@ import pytest
 import torch
 from torch import Tensor
 
-from wof_teach.nn import GEMUNet, multires_geometry, unet_levels
+from wof_teach.nn import GEMUNet, change_multires_gauges, multires_geometry, unet_levels
 from wof_teach.nn.gem import GEM_N_SAMPLES
 from wof_teach.nn.gem_kernel import rotate_features
-from wof_teach.nn.gem_geometry import change_gauges, gem_geometry
+from wof_teach.nn.gem_geometry import gem_geometry
 from wof_teach.nn.pool import change_pool_gauges, pool, pool_geometry, unpool
-from wof_teach.nn.unet import MultiresGeometry
 from wof_teach.priors import Mesh, cylinder, icosphere, tube
 
 ATOL64 = 1e-10
@@ -143,21 +142,21 @@ def test_gem_unet_on_scalars_is_invariant_to_the_gauges():
     # the network's scalar output must not move at all (the layers' own equivariance is exact).
     gauges = [2 * math.pi / GEM_N_SAMPLES * torch.randint(0, GEM_N_SAMPLES, (g.n_vertices,)).double()
               for g in geo.geometries]
-    turned = MultiresGeometry(
-        levels=geo.levels,
-        geometries=tuple(change_gauges(g, a) for g, a in zip(geo.geometries, gauges)),
-        pools=tuple(change_pool_gauges(p, gauges[k], gauges[k + 1]) for k, p in enumerate(geo.pools)))
+    turned = change_multires_gauges(geo, gauges)
     x = torch.randn(mesh.n_vertices, 3, dtype=torch.float64)
     with torch.no_grad():
         assert_close64(model(x, turned), model(x, geo))
         # Any other turn only meets the 7-sample nonlinearity's approximation.
         free = [2 * math.pi * torch.rand(g.n_vertices, dtype=torch.float64) for g in geo.geometries]
-        turned = MultiresGeometry(
-            levels=geo.levels,
-            geometries=tuple(change_gauges(g, a) for g, a in zip(geo.geometries, free)),
-            pools=tuple(change_pool_gauges(p, free[k], free[k + 1]) for k, p in enumerate(geo.pools)))
+        turned = change_multires_gauges(geo, free)
         y = model(x, geo)
         assert (model(x, turned) - y).norm() < 0.1 * y.norm()
+
+
+def test_change_multires_gauges_needs_one_angle_tensor_per_level():
+    geo = multires_geometry(icosphere(2), (2, 1, 0))
+    with pytest.raises(ValueError, match=r"one angle tensor per level \(2, 1, 0\), got 2"):
+        change_multires_gauges(geo, [torch.zeros(162), torch.zeros(42)])
 
 
 def test_gem_unet_output_shape_on_every_prior():

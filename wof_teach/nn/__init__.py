@@ -8,9 +8,9 @@ from .gat import GAT, GCN
 from .gem import GEMCNN, GEMConv, GEMResBlock, RegularNonlinearity
 from .gem_geometry import GemGeometry, gem_geometry
 from .pool import PoolGeometry, pool, pool_geometry, unpool
-from .unet import GEMUNet, MultiresGeometry, multires_geometry, unet_levels
+from .unet import GEMUNet, MultiresGeometry, change_multires_gauges, multires_geometry, unet_levels
 
 __all__ = ["GAT", "GCN", "GEMCNN", "GEMConv", "GEMResBlock", "GEMUNet", "GemGeometry",
            "MultiresGeometry", "PoolGeometry", "RayBlock", "RayEncoder", "RegularNonlinearity",
-           "SPHERE_BLOCKS", "TUBE_BLOCKS", "gem_geometry", "multires_geometry", "pool",
-           "pool_geometry", "unet_levels", "unpool"]
+           "SPHERE_BLOCKS", "TUBE_BLOCKS", "change_multires_gauges", "gem_geometry",
+           "multires_geometry", "pool", "pool_geometry", "unet_levels", "unpool"]

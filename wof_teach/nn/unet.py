@@ -23,8 +23,8 @@ from torch import Tensor, nn
 from wof_teach.priors import Mesh
 
 from .gem import GEM_MAX_ORDER, GEM_N_SAMPLES, GEM_WIDTH, GEMResBlock
-from .gem_geometry import DEFAULT_N_RINGS, GemGeometry, gem_geometry
-from .pool import PoolGeometry, pool, pool_geometry, unpool
+from .gem_geometry import DEFAULT_N_RINGS, GemGeometry, change_gauges, gem_geometry
+from .pool import PoolGeometry, change_pool_gauges, pool, pool_geometry, unpool
 
 UNET_BLOCKS = (GEM_WIDTH, GEM_WIDTH)  # appendix A.3 "conv blocks [16, 16]" at every level
 UNET_DEPTH = 3                        # resolutions, fine to coarse
@@ -58,6 +58,20 @@ class MultiresGeometry:
     levels: tuple[int, ...]               # fine to coarse
     geometries: tuple[GemGeometry, ...]   # one per level
     pools: tuple[PoolGeometry, ...]       # pools[k]: level k -> level k + 1
+
+
+def change_multires_gauges(geometry: MultiresGeometry, g_rad: tuple[Tensor, ...]) -> MultiresGeometry:
+    """The same levels seen with each level's gauges turned by g_rad[k] (V_k,), fine first.
+
+    Each level changes as in `change_gauges`, each pooling as in `change_pool_gauges`; a GEM-UNet's
+    scalar output does not depend on them (chapter "Multiresolution").
+    """
+    if len(g_rad) != len(geometry.levels):
+        raise ValueError(f"g_rad needs one angle tensor per level {geometry.levels}, got {len(g_rad)}")
+    return MultiresGeometry(
+        levels=geometry.levels,
+        geometries=tuple(change_gauges(g, a) for g, a in zip(geometry.geometries, g_rad)),
+        pools=tuple(change_pool_gauges(p, g_rad[k], g_rad[k + 1]) for k, p in enumerate(geometry.pools)))
 
 
 def compute_multires_geometry(mesh: Mesh, levels: tuple[int, ...], *,
