@@ -153,7 +153,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--lr", type=float, help="peak learning rate")
     p.add_argument("--mask-ratio", type=float, help="fraction of rays hidden (default 0.95; the "
                                                   "authors' released configs use 0.98)")
-    p.add_argument("--level", type=int, help="icosphere level of the rays (default 4: 2562 rays)")
+    p.add_argument("--level", type=int, help="icosphere level of the rays (default: the config's, "
+                                              "teach 3 = 642 rays, paper 4 = 2562)")
     p.add_argument("--seed", type=int, help="seed of the initial weights and of every view and mask")
     p.add_argument("--resume", action="store_true", help="continue the checkpoint at --out")
     p.add_argument("--save-every", type=int, default=100, help="write the checkpoint every N steps")

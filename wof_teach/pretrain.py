@@ -25,7 +25,7 @@ from torch import Tensor
 from tqdm.auto import tqdm
 
 from wof_teach import io, mae, raycast
-from wof_teach.priors import icosphere
+from wof_teach.priors import icosphere, icosphere_counts
 from wof_teach.train import CT_WINDOW_HU, random_rotation
 
 LANDMARK = "pericardium_center"
@@ -413,8 +413,10 @@ def reconstruction_errors(model: mae.SphereMAE, rays: Tensor, mean: Tensor, mask
 
 
 def _level(n_rays: int) -> int:
-    """The icosphere level with n_rays vertices (10 * 4^l + 2), e.g. 2562 -> 4."""
-    level = round(math.log((n_rays - 2) / 10, 4)) if n_rays > 2 else -1
-    if level < 0 or 10 * 4 ** level + 2 != n_rays:
-        raise ValueError(f"{n_rays} rays is not an icosphere's vertex count (12, 42, 162, 642, 2562, ...)")
-    return level
+    """The icosphere level with n_rays vertices (priors.icosphere_counts), e.g. 2562 -> 4."""
+    level = 0
+    while icosphere_counts(level)[0] < n_rays:
+        level += 1
+    if icosphere_counts(level)[0] == n_rays:
+        return level
+    raise ValueError(f"{n_rays} rays is not an icosphere's vertex count (12, 42, 162, 642, 2562, ...)")
