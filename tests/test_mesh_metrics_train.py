@@ -8,7 +8,7 @@ import torch
 
 from data_synth import cohort
 from wof_teach import metrics, priors, raycast
-from wof_teach.mesh import mesh_from_radii, voxelize
+from wof_teach.surfaces import mesh_from_radii, voxelize
 from wof_teach.nn import GAT, RayEncoder
 from wof_teach.train import FitConfig, SphereModel, fit_sphere, predict_sphere, random_rotation
 

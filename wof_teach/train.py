@@ -16,7 +16,7 @@ import torch
 from torch import Tensor, nn
 
 from wof_teach import io, raycast
-from wof_teach.mesh import mesh_from_radii, voxelize
+from wof_teach.surfaces import mesh_from_radii, voxelize
 from wof_teach.priors import Mesh, icosphere
 
 
