@@ -12,7 +12,8 @@ from scipy.special import sph_harm_y
 
 from wof_teach import mae
 from wof_teach.priors import icosphere
-from wof_teach.train import SphereModel, random_rotation
+from wof_teach.augment import random_rotation
+from wof_teach.model import SphereModel
 
 TINY = mae.MAEConfig("tiny", n_samples=16, width=32, depth=2, heads=2, head_width=16,
                      decoder_width=16, decoder_depth=1, decoder_heads=2, decoder_head_width=8)
@@ -191,7 +192,7 @@ def test_frozen_encoder_drops_in_for_the_ray_encoder():
     net = SphereModel(encoder, GCN(encoder.out_channels, 1))
     rays_hu = torch.randn(42, 16) * 500
     out = net(rays_hu, template)
-    assert out.shape == (42,)
+    assert out.shape == (42, 1)
     out.sum().backward()
     assert all(p.grad is None for p in encoder.parameters())             # frozen
     assert any(p.grad is not None for p in net.graph.parameters())

@@ -2,7 +2,7 @@
 
 Chapter "Spherical MAE" (paper section "Transformer encoder: the icosphere MAE", appendix A.2).
 Directions are unit vectors in the template's frame; rays are (R, S) normalised intensities
-(raycast.normalize_hu with train.CT_WINDOW_HU), samples ordered outward from the seed.
+(raycast.normalize_hu with raycast.CT_WINDOW_HU), samples ordered outward from the seed.
 
 Spherical harmonics, axis convention. `e3nn.o3.spherical_harmonics` takes y as its polar axis:
 evaluated at (a, b, c) it returns the textbook real harmonics (polar axis z, azimuth from x,
@@ -27,11 +27,13 @@ import torch.nn.functional as F
 from e3nn import o3
 from torch import Tensor, nn
 
+from wof_teach import checkpoint
+
 SH_DEGREES = tuple(range(1, 9))                  # appendix A.2: degrees 1 to 8
 SH_NORMALIZATION = "component"                   # each component has mean square 1 on the sphere
 N_SH = sum(2 * l + 1 for l in SH_DEGREES)        # 80 harmonics per direction
 E3NN_FROM_TEXTBOOK = (1, 2, 0)                   # e3nn's (x, y, z) = the textbook's (y, z, x)
-CHECKPOINT_FORMAT = "wof_teach.mae/1"
+CHECKPOINT_FORMAT = checkpoint.FORMATS["mae"]
 CHECKPOINT_DIR = Path(__file__).with_name("checkpoints")
 
 
@@ -318,17 +320,8 @@ def check_config(record: dict[str, Any], config: MAEConfig, path: str | Path) ->
 
 
 def read_checkpoint(path: str | Path) -> dict[str, Any]:
-    """A checkpoint's plain dict (weights_only: no code runs), or a ValueError naming the file."""
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: no such checkpoint file")
-    try:
-        record = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as err:  # torch raises several types for truncated or foreign files
-        raise ValueError(f"{path}: not a readable torch checkpoint ({type(err).__name__}: {err})") from None
-    if not isinstance(record, dict) or "config" not in record:
-        raise ValueError(f"{path}: not a spherical MAE checkpoint (no 'config' entry)")
-    return record
+    """A spherical MAE checkpoint's plain dict (weights_only: no code runs), or a ValueError naming the file."""
+    return checkpoint.read_checkpoint(path, "mae")
 
 
 def load_mae(path: str | Path, config: MAEConfig | str | None = None) -> SphereMAE:

@@ -12,7 +12,6 @@ train.fit_sphere feeds rays to mae.FrozenMAEEncoder (template order, fixed posit
 from __future__ import annotations
 
 import math
-import os
 import time
 from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
@@ -24,9 +23,12 @@ import torch.distributed as dist
 from torch import Tensor
 from tqdm.auto import tqdm
 
-from wof_teach import io, mae, raycast
+from wof_teach import augment, io, mae, raycast
+from wof_teach.augment import random_rotation
+from wof_teach.checkpoint import save_checkpoint
+from wof_teach.schedule import lr_factor
 from wof_teach.priors import icosphere, icosphere_counts
-from wof_teach.train import CT_WINDOW_HU, random_rotation
+from wof_teach.raycast import CT_WINDOW_HU
 
 LANDMARK = "pericardium_center"
 MAX_LEVEL = 6                                # 40962 rays: beyond that attention over all rays is hopeless
@@ -100,20 +102,6 @@ def preset(name: str, n_subjects: int, **changes: Any) -> PretrainConfig:
     raise ValueError(f"no pretraining preset for MAE config {name!r}; expected 'teach' or 'paper'")
 
 
-def lr_factor(step: int, warmup_steps: int, t0_steps: int, t_mult: int) -> float:
-    """Learning rate / peak at `step`: linear warm-up, then cosine cycles with warm restarts (SGDR).
-
-    e.g. warmup 2, T_0 4, T_mult 2: steps 0..1 give 0.5, 1.0 (warm-up, counting the update
-    being made), then 1.0, 0.85, 0.5, 0.15 (cycle of 4), then a restart into a cycle of 8.
-    """
-    if step < warmup_steps:
-        return (step + 1) / warmup_steps
-    t, length = step - warmup_steps, t0_steps
-    while t >= length:
-        t, length = t - length, length * t_mult
-    return 0.5 * (1.0 + math.cos(math.pi * t / length))
-
-
 # --- data -------------------------------------------------------------------------------------
 
 class RaySource(NamedTuple):
@@ -172,7 +160,7 @@ def cast_view(source: RaySource, directions: Tensor, rotation: Tensor, shift_mm:
         scale: zoom factor.
 
     Returns:
-        (R, S) intensities in [-1, 1] (raycast.normalize_hu with train.CT_WINDOW_HU).
+        (R, S) intensities in [-1, 1] (raycast.normalize_hu with raycast.CT_WINDOW_HU).
     """
     world = (directions.double() @ rotation.T).float()                                  # (R, 3)
     origins = (source.seed_mm + shift_mm).float().expand_as(world)                      # (R, 3)
@@ -190,10 +178,8 @@ def draw_view(sources: Sequence[RaySource], directions: Tensor, config: Pretrain
               generator: torch.Generator) -> Tensor:
     """One augmented view (appendix A.2): a random subject, offset, rotation and scale; (R, S) rays."""
     index = int(torch.randint(len(sources), (1,), generator=generator))
-    shift_mm = (torch.rand(3, generator=generator, dtype=torch.float64) * 2 - 1) * config.shift_mm
-    rotation = random_rotation(generator)
-    lo, hi = config.scale_range
-    scale = lo + (hi - lo) * float(torch.rand(1, generator=generator))
+    view = augment.draw_view(augment.ViewRanges(config.shift_mm, config.scale_range), generator)
+    rotation, shift_mm, scale = view
     return cast_view(sources[index], directions, rotation, shift_mm, scale, config)
 
 
@@ -312,19 +298,6 @@ def settings_from_record(record: dict[str, Any]) -> PretrainConfig:
     """The PretrainConfig a checkpoint was made with (its "pretrain" entry)."""
     values = dict(record["pretrain"])
     return PretrainConfig(**{**values, "betas": tuple(values["betas"]), "scale_range": tuple(values["scale_range"])})
-
-
-def save_checkpoint(record: dict[str, Any], path: str | Path) -> Path:
-    """Write `record` to `path` all or nothing: a temporary file beside it, then os.replace."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
-        torch.save(record, tmp)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-    return path
 
 
 def check_resumable(record: dict[str, Any], config: PretrainConfig, path: str | Path) -> None:

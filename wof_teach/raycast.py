@@ -21,6 +21,7 @@ AIR_HU = -1024.0
 SPHERE_SAMPLES, SPHERE_STEP_MM = 256, 0.5        # the paper's sphere rays: 128 mm from the seed
 TUBE_SAMPLES, TUBE_STEP_MM = 32, 0.2             # the paper's tube rays: 6.4 mm from the centerline
 HU_WINDOW = (-1024.0, 3071.0)
+CT_WINDOW_HU = (-1000.0, 1000.0)                # lung to contrast: the networks' input window
 UNIT_TOL = 1e-3                                  # |direction| must be 1 within this
 MASK_LEVEL = 0.5                                 # a mask's surface: where its interpolation crosses 0.5
 MARCH_STEP_MM = 0.25
@@ -275,3 +276,40 @@ def radii_from_mask(mask: Tensor, affine: Tensor, origins: Tensor, directions: T
     v_in, v_out = values.gather(1, (k - 1)[:, None])[:, 0], values.gather(1, k[:, None])[:, 0]
     frac = (v_in - MASK_LEVEL) / (v_in - v_out)                                             # in (0, 1]
     return MaskRadii((k - 1 + frac) * step_mm, samples)
+
+
+def exit_radii(mask: RayCaster, origins: Tensor, directions: Tensor, max_mm: float,
+               step_mm: float) -> Tensor:
+    """Where each ray last leaves a mask: the training target of an augmented view, mm.
+
+    Unlike `radii_from_mask` this never raises: a seed moved out of the structure, or a zoomed
+    ray that ends inside it, are ordinary training views. The mask is sampled at t = 0, step_mm,
+    .. (trilinear, 0..1) and the radius is the last fall through MASK_LEVEL, interpolated
+    linearly between the two samples around it. A ray that is still inside at max_mm gets
+    max_mm (clipped); a ray that is never inside gets 0.
+
+    Args:
+        mask: a RayCaster over the mask as 0/1 values with fill=0 (built once per fit).
+        origins: (R, 3) ray starts, world mm.
+        directions: (R, 3) unit vectors.
+        max_mm: the ray's length, mm.
+        step_mm: sampling step along the ray, mm (a quarter voxel is plenty: the crossing is
+            interpolated).
+
+    Returns:
+        (R,) radii in [0, max_mm], float64.
+    """
+    n = int(np.ceil(max_mm / step_mm))
+    origins = torch.as_tensor(origins, dtype=torch.float64)
+    directions = torch.as_tensor(directions, dtype=torch.float64)
+    # start one step behind the origin so that sample 0 is the origin itself (t = 0)
+    values = mask.sample(origins - step_mm * directions, directions, n + 1, step_mm).double()   # (R, n+1)
+    inside = values >= MASK_LEVEL                                                          # (R, n+1)
+    falls = inside[:, :-1] & ~inside[:, 1:]                                                # (R, n): k -> k+1 leaves
+    # last fall: argmax of the flipped rows finds the first True from the end
+    k = n - 1 - falls.flip(1).to(torch.int8).argmax(dim=1)                                 # (R,) e.g. n=4, falls at 1 -> 1
+    v_in, v_out = values.gather(1, k[:, None])[:, 0], values.gather(1, (k + 1)[:, None])[:, 0]
+    frac = (v_in - MASK_LEVEL) / (v_in - v_out).clamp(min=torch.finfo(values.dtype).tiny)
+    radii = ((k + frac) * step_mm).clamp(max=max_mm)                                       # (R,)
+    radii = torch.where(falls.any(dim=1), radii, torch.zeros_like(radii))                  # never inside -> 0
+    return torch.where(inside[:, -1], torch.full_like(radii, max_mm), radii)               # inside at the end

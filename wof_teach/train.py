@@ -1,136 +1,248 @@
-"""One-shot training: fit a ray encoder and a graph network to the radii of one annotated scan.
+"""One-shot training (appendix A.3) and prediction: fit a sphere model to one annotated scan.
 
-Chapter "Message passing" (the first end-to-end fit). World mm throughout. Every step casts the
-template's rays from an augmented seed (moved, turned and scaled, appendix A.3), reads the
-reference radii off the training mask along the same rays, and regresses them (mean absolute
-error, as in the paper) in units of the ray length.
+Chapters "Message passing" (a first short fit) and "One-shot pericardium" / "One-shot LV and
+myocardium" (the paper's protocol). World mm throughout. Every step draws `batch_size` augmented
+views (augment.draw_view: the seed moved, the rays turned, the image zoomed), casts the template's
+rays through the scan, reads each task's per-ray targets off the training masks along the same
+rays, and takes one AdamW step on the mean of the views' losses.
+
+The rotation turns the rays, not the template: the network always sees the same template mesh
+(so its geometry is computed once per fit) with the rays of a turned view on its vertices, which
+is what a rotated scan under a fixed template would give.
+
+With one training scan an "epoch" is one step: one batch of views of the whole training set.
+The paper's schedule (warm-up 10 epochs, then cosine cycles of 90 and 180 epochs) is therefore
+280 steps of 10 views (`paper_config`).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Callable, NamedTuple
+import time
+from dataclasses import asdict, dataclass, replace
+from typing import Any, Callable, NamedTuple, Sequence
 
 import numpy as np
 import torch
-from torch import Tensor, nn
+from torch import Tensor
 
-from wof_teach import io, raycast
-from wof_teach.surfaces import mesh_from_radii, voxelize
+from wof_teach import augment, io, raycast
+from wof_teach.augment import ViewRanges, random_rotation  # noqa: F401  (random_rotation: old home)
+from wof_teach.model import SphereModel
 from wof_teach.priors import Mesh, icosphere
+from wof_teach.schedule import cycles_steps, lr_factor
+from wof_teach.tasks import SphereTask
+from wof_teach.tasks.pericardium import RadiusTask
+
+TARGET_STEP_MM = 0.25          # sampling step of the masks when reading targets (a quarter voxel)
+PAPER_BATCH, PAPER_LR, PAPER_BETAS = 10, 0.01, (0.9, 0.95)
+PAPER_WARMUP, PAPER_T0, PAPER_T_MULT, PAPER_CYCLES = 10, 90, 2, 2     # epochs = steps here
 
 
 @dataclass(frozen=True)
 class FitConfig:
-    """How a one-shot fit runs. The paper's values are noted; teaching defaults are smaller."""
+    """How a one-shot fit runs. Defaults are the short teaching fit; `paper_config` gives A.3.
 
-    steps: int = 150                    # optimisation steps, one augmented view each
-    learning_rate: float = 1e-3         # paper: 0.01 with AdamW and a cosine schedule
+    The schedule is lr_factor(step, warmup_steps, t0_steps or steps, t_mult): with the defaults a
+    single cosine decay over all steps.
+    """
+
+    steps: int = 150                    # optimiser steps
+    batch_size: int = 1                 # augmented views per step (paper: 10)
+    learning_rate: float = 1e-3         # peak (paper: 0.01)
+    betas: tuple[float, float] = (0.9, 0.999)   # paper: 0.9, 0.95
     weight_decay: float = 1e-4
+    warmup_steps: int = 0               # paper: 10
+    t0_steps: int | None = None         # first cosine cycle; None: all steps (paper: 90)
+    t_mult: int = 1                     # paper: 2
     level: int = 4                      # icosphere level of the template (paper: 4)
     n_samples: int = raycast.SPHERE_SAMPLES
     step_mm: float = raycast.SPHERE_STEP_MM
-    shift_mm: float = 10.0              # seed displacement per axis, uniform in +-shift (paper: 40)
+    shift_mm: float = 10.0              # seed displacement per axis, uniform in +-shift (paper: 40 / 10)
     scale_range: tuple[float, float] = (0.7, 1.4)   # paper: RandomScale [0.7, 1.4]
     seed: int = 0
 
+    def __post_init__(self) -> None:
+        for name in ("steps", "batch_size", "n_samples", "t_mult"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
+        if not (self.learning_rate > 0 and self.step_mm > 0 and self.warmup_steps >= 0):
+            raise ValueError(f"learning_rate and step_mm must be positive and warmup_steps at least 0, "
+                             f"got {self.learning_rate}, {self.step_mm}, {self.warmup_steps}")
+        ViewRanges(self.shift_mm, self.scale_range)          # checks shift and scale
 
-CT_WINDOW_HU = (-1000.0, 1000.0)        # lung to contrast: the range the structures live in
+    @property
+    def views(self) -> ViewRanges:
+        return ViewRanges(self.shift_mm, tuple(self.scale_range))
+
+    @property
+    def length_mm(self) -> float:
+        """Length of an unzoomed ray, mm (paper: 256 x 0.5 = 128 mm)."""
+        return self.n_samples * self.step_mm
+
+    def to_record(self) -> dict[str, Any]:
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+
+    @classmethod
+    def from_record(cls, record: dict[str, Any]) -> FitConfig:
+        return cls(**{**record, "betas": tuple(record["betas"]), "scale_range": tuple(record["scale_range"])})
 
 
-class SphereModel(nn.Module):
-    """Ray encoder then a graph network: rays (V, S) of one template -> radii (V,) / ray length."""
+def paper_config(task: SphereTask, **changes: Any) -> FitConfig:
+    """Appendix A.3 for `task`: AdamW lr 0.01, betas 0.9/0.95, batches of 10 views, 10 warm-up
+    steps then cosine cycles of 90 and 180 steps (280 in all), the task's shift and zoom."""
+    config = FitConfig(steps=PAPER_WARMUP + cycles_steps(PAPER_T0, PAPER_T_MULT, PAPER_CYCLES),
+                       batch_size=PAPER_BATCH, learning_rate=PAPER_LR, betas=PAPER_BETAS,
+                       warmup_steps=PAPER_WARMUP, t0_steps=PAPER_T0, t_mult=PAPER_T_MULT,
+                       shift_mm=task.views.shift_mm, scale_range=task.views.scale_range)
+    return replace(config, **changes)
 
-    def __init__(self, encoder: nn.Module, graph: nn.Module) -> None:
-        super().__init__()
-        self.encoder, self.graph = encoder, graph
 
-    def forward(self, rays_hu: Tensor, mesh: Mesh) -> Tensor:
-        x = self.encoder(raycast.normalize_hu(rays_hu, CT_WINDOW_HU))        # (V, C)
-        return self.graph(x, mesh)[:, 0]                                     # (V,)
+class TrainingScan(NamedTuple):
+    """One annotated scan made ready for casting rays and reading a task's targets."""
+
+    caster: raycast.RayCaster      # the CT, HU
+    masks: Any                     # tasks.MaskRays of the structures the task reads
+    seed_mm: Tensor                # (3,) float64, the task's landmark, world mm
+    name: str
+
+
+def training_scan(subject: io.Subject, task: SphereTask) -> TrainingScan:
+    """Check that `subject` has what `task` trains on, and make it ready (volumes in memory)."""
+    where = subject.path or "subject"
+    missing = [s for s in task.structures if s not in subject.masks]
+    if missing:
+        raise ValueError(f"{where}: no mask {', '.join(map(repr, missing))} to train task {task.name!r} on "
+                         f"(has {sorted(subject.masks) or 'none'}; expected masks/<structure>.nii.gz)")
+    if task.landmark not in subject.landmarks_mm:
+        raise ValueError(f"{where}: no landmark {task.landmark!r} for task {task.name!r} "
+                         f"(has {sorted(subject.landmarks_mm) or 'none'})")
+    caster = raycast.RayCaster(torch.as_tensor(subject.image_hu, dtype=torch.float32),
+                               torch.as_tensor(subject.affine, dtype=torch.float64))
+    return TrainingScan(caster, task.mask_rays(subject.masks, subject.affine),
+                        torch.as_tensor(subject.landmarks_mm[task.landmark], dtype=torch.float64),
+                        str(where))
 
 
 class FitLog(NamedTuple):
-    losses: list[float]           # mean absolute error per step, fraction of the ray length
+    losses: list[float]           # mean loss of each step's views, mm
+    seconds: float                # wall time of the steps
 
 
-def random_rotation(generator: torch.Generator, dtype: torch.dtype = torch.float64) -> Tensor:
-    """A uniformly random 3D rotation (QR of a Gaussian matrix, signs fixed), (3, 3)."""
-    q, r = torch.linalg.qr(torch.randn(3, 3, generator=generator, dtype=dtype))
-    q = q * torch.sign(torch.diagonal(r))[None, :]
-    if torch.det(q) < 0:
-        q[:, 0] = -q[:, 0]
-    return q
+def view_batch(scan: TrainingScan, task: SphereTask, directions: Tensor, view: augment.View,
+               config: FitConfig) -> tuple[Tensor, Tensor, float]:
+    """One view's rays (V, S) in HU, its targets (V, T) in mm, and its ray length in mm."""
+    origins, world = augment.view_rays(view, directions, scan.seed_mm)               # (V, 3) each
+    step_mm = config.step_mm * view.scale                                             # zoom the image
+    length_mm = config.n_samples * step_mm
+    with torch.no_grad():
+        rays = scan.caster.sample(origins.float(), world.float(), config.n_samples, step_mm)   # (V, S)
+        target = task.targets_mm(scan.masks, origins, world, length_mm, TARGET_STEP_MM)
+    return rays, target, length_mm
 
 
-def fit_sphere(model: SphereModel, subject: io.Subject, structure: str, landmark: str,
-               config: FitConfig = FitConfig(), progress: Callable[[int, float], None] | None = None) -> FitLog:
-    """Fit `model` to one subject: rays from its landmark, radii from its mask of `structure`.
+def fit(model: SphereModel, task: SphereTask, scans: Sequence[TrainingScan], config: FitConfig,
+        progress: Callable[[int, float], None] | None = None) -> FitLog:
+    """Train `model` in place on `scans` (one or a few annotated scans) for `task`.
+
+    The device is the model's; views are cast on the CPU and moved there. Each view of a batch
+    picks a scan in turn (view i of step s: scan (s * batch + i) mod len(scans)).
 
     Args:
-        model: encoder + graph network, trained in place.
-        subject: the one annotated scan (needs masks/<structure> and landmarks/<landmark>).
-        structure: e.g. "pericardium".
-        landmark: e.g. "pericardium_center".
-        config: steps, augmentation and optimiser settings.
-        progress: called as progress(step, loss) after every step (e.g. a tqdm update).
+        model: encoder + graph network with task.n_outputs outputs; trained in place.
+        task: what is predicted per ray and how it is scored.
+        scans: from `training_scan`.
+        config: schedule, batch, augmentation, template level, seed.
+        progress: called as progress(step, loss_mm) after every step (e.g. a tqdm update).
     """
-    if structure not in subject.masks:
-        raise ValueError(f"{subject.path or 'subject'}: no mask {structure!r} to train on "
-                         f"(has {sorted(subject.masks)})")
-    if landmark not in subject.landmarks_mm:
-        raise ValueError(f"{subject.path or 'subject'}: no landmark {landmark!r} (has {sorted(subject.landmarks_mm)})")
+    if not scans:
+        raise ValueError("scans is empty: a fit needs at least one annotated scan")
+    device = next(model.parameters()).device
     gen = torch.Generator().manual_seed(config.seed)
-    mesh = icosphere(config.level, dtype=torch.float64)
-    volume = torch.as_tensor(subject.image_hu, dtype=torch.float32)
-    mask = torch.as_tensor(subject.masks[structure])
-    affine = torch.as_tensor(subject.affine, dtype=torch.float64)
-    caster = raycast.RayCaster(volume, affine)
-    seed0 = torch.as_tensor(subject.landmarks_mm[landmark], dtype=torch.float64)
-    optimiser = torch.optim.AdamW(model.parameters(), lr=config.learning_rate, weight_decay=config.weight_decay)
-    schedule = torch.optim.lr_scheduler.CosineAnnealingLR(optimiser, T_max=config.steps)   # paper: cosine decay
-    losses = []
+    template64 = icosphere(config.level, dtype=torch.float64)
+    template = icosphere(config.level)                                                 # one per fit
+    directions = template64.sphere.directions                                         # (V, 3)
+    trainable = [p for p in model.parameters() if p.requires_grad]
+    optimiser = torch.optim.AdamW(trainable, lr=config.learning_rate, betas=config.betas,
+                                  weight_decay=config.weight_decay)
+    t0 = config.t0_steps or config.steps
+    schedule = torch.optim.lr_scheduler.LambdaLR(
+        optimiser, lambda s: lr_factor(s, config.warmup_steps, t0, config.t_mult))
+    losses, start = [], time.perf_counter()
     model.train()
     for step in range(config.steps):
-        shift = (torch.rand(3, generator=gen, dtype=torch.float64) * 2 - 1) * config.shift_mm
-        lo, hi = config.scale_range
-        scale = lo + (hi - lo) * float(torch.rand(1, generator=gen))
-        directions = mesh.sphere.directions @ random_rotation(gen).T                     # (V, 3)
-        origins = (seed0 + shift).expand_as(directions)
-        step_mm = config.step_mm * scale                                                # zoom the image
-        length_mm = config.n_samples * step_mm
-        with torch.no_grad():
-            rays = caster.sample(origins.float(), directions.float(), config.n_samples, step_mm)
-            target = raycast.radii_from_mask(mask, affine, origins, directions, max_mm=length_mm,
-                                             step_mm=min(0.25, step_mm / 2)).radii_mm / length_mm
-        # The turned template; its hierarchy (indices only) still holds, for GEM-UNet's pooling.
-        prediction = model(rays, Mesh(directions.float(), mesh.faces, hierarchy=mesh.hierarchy))
-        loss = (prediction - target.float()).abs().mean()
-        optimiser.zero_grad()
-        loss.backward()
+        optimiser.zero_grad(set_to_none=True)
+        total = 0.0
+        for i in range(config.batch_size):
+            scan = scans[(step * config.batch_size + i) % len(scans)]
+            view = augment.draw_view(config.views, gen)
+            rays, target, length_mm = view_batch(scan, task, directions, view, config)
+            prediction_mm = model(rays.to(device), template) * length_mm              # (V, n_outputs)
+            loss = task.loss(prediction_mm, target.to(device, prediction_mm.dtype)) / config.batch_size
+            loss.backward()
+            total += loss.item()
         optimiser.step()
         schedule.step()
-        losses.append(loss.item())
+        losses.append(total)
         if progress is not None:
-            progress(step, losses[-1])
-    return FitLog(losses)
+            progress(step, total)
+    return FitLog(losses, time.perf_counter() - start)
+
+
+class Prediction(NamedTuple):
+    """A fitted model's output on one subject."""
+
+    radii_mm: dict[str, Tensor]        # surface -> (V,) distance along each template ray, mm
+    surfaces: dict[str, Mesh]          # surface -> mesh, world mm, the template's faces
+    masks: dict[str, np.ndarray]       # structure -> (I, J, K) bool on the subject's grid
 
 
 @torch.no_grad()
-def predict_sphere(model: SphereModel, subject: io.Subject, landmark: str,
-                   config: FitConfig = FitConfig()) -> tuple[Mesh, np.ndarray]:
-    """The fitted model on a new subject: its mesh (world mm) and that mesh as a mask on its grid."""
-    if landmark not in subject.landmarks_mm:
-        raise ValueError(f"{subject.path or 'subject'}: no landmark {landmark!r} (has {sorted(subject.landmarks_mm)})")
+def predict(model: SphereModel, task: SphereTask, subject: io.Subject, config: FitConfig,
+            *, template: Mesh | None = None) -> Prediction:
+    """The fitted model on a new subject: rays from its landmark along the untouched template.
+
+    Args:
+        model: fitted for `task`.
+        task: whose landmark, surfaces and masks to produce.
+        subject: needs only the image and the task's landmark.
+        config: the fit's template level, samples and step.
+        template: the icosphere of config.level to reuse across subjects (its geometry is cached
+            on it); built here when None.
+    """
+    if task.landmark not in subject.landmarks_mm:
+        raise ValueError(f"{subject.path or 'subject'}: no landmark {task.landmark!r} for task "
+                         f"{task.name!r} (has {sorted(subject.landmarks_mm) or 'none'})")
     model.eval()
-    template = icosphere(config.level, dtype=torch.float64)
-    seed = torch.as_tensor(subject.landmarks_mm[landmark], dtype=torch.float64)
-    origins, directions = raycast.template_rays(template, seed)
+    device = next(model.parameters()).device
+    template = icosphere(config.level) if template is None else template
+    seed = torch.as_tensor(subject.landmarks_mm[task.landmark], dtype=torch.float64)
+    origins, directions = raycast.template_rays(icosphere(config.level, dtype=torch.float64), seed)
     caster = raycast.RayCaster(torch.as_tensor(subject.image_hu, dtype=torch.float32),
                                torch.as_tensor(subject.affine, dtype=torch.float64))
     rays = caster.sample(origins.float(), directions.float(), config.n_samples, config.step_mm)
-    fraction = model(rays, Mesh(directions.float(), template.faces, hierarchy=template.hierarchy))
-    fraction = fraction.double().clamp(min=0.0)
-    radii_mm = fraction * config.n_samples * config.step_mm
-    mesh = mesh_from_radii(template, origins, directions, radii_mm)
-    return mesh, voxelize(mesh, subject.affine, subject.shape)
+    prediction_mm = model(rays.to(device), template).double().cpu() * config.length_mm   # (V, n_outputs)
+    if not torch.isfinite(prediction_mm).all():
+        raise ValueError(f"{subject.path or 'subject'}: the network gave non-finite radii; "
+                         "does the image hold NaN or inf voxels?")
+    radii = task.radii_mm(prediction_mm)
+    surfaces = task.surfaces(template, origins, directions, radii)
+    return Prediction(radii, surfaces, task.masks(surfaces, subject.affine, subject.shape))
+
+
+# --- the short teaching fit (chapter "Message passing") -------------------------------------
+
+def fit_sphere(model: SphereModel, subject: io.Subject, structure: str, landmark: str,
+               config: FitConfig = FitConfig(), progress: Callable[[int, float], None] | None = None) -> FitLog:
+    """Fit `model` (one output) to one subject: rays from `landmark`, radii from mask `structure`.
+
+    `fit` with a one-radius task built for this structure; the default config is the short fit.
+    """
+    task = RadiusTask(structure, landmark, name=structure)
+    return fit(model, task, [training_scan(subject, task)], config, progress)
+
+
+def predict_sphere(model: SphereModel, subject: io.Subject, landmark: str,
+                   config: FitConfig = FitConfig(), structure: str = "structure") -> tuple[Mesh, np.ndarray]:
+    """The fitted one-radius model on a new subject: its mesh (world mm) and that mesh as a mask."""
+    result = predict(model, RadiusTask(structure, landmark, name=structure), subject, config)
+    return result.surfaces[structure], result.masks[structure]

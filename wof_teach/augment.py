@@ -1,0 +1,81 @@
+"""Draw the augmented views that one-shot training and MAE pretraining both learn from.
+
+Chapters "Message passing" and "Spherical MAE" (appendix A.2, A.3). A view is the template's rays
+cast from a seed moved off the landmark (world mm), turned by a uniformly random rotation, and
+zoomed: the sampling step is multiplied by `scale`, so a scale above 1 makes the anatomy look
+smaller along the rays. Every draw takes its randomness from the caller's generator.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import torch
+from torch import Tensor
+
+
+@dataclass(frozen=True)
+class ViewRanges:
+    """How far views may stray from the annotated pose (appendix A.3's augmentation table)."""
+
+    shift_mm: float = 40.0                            # seed offset per axis, uniform in +-shift_mm
+    scale_range: tuple[float, float] = (0.7, 1.4)     # RandomScale
+    rotate: bool = True                               # RandomRotate "any"
+
+    def __post_init__(self) -> None:
+        if not self.shift_mm >= 0:
+            raise ValueError(f"shift_mm must be at least 0, got {self.shift_mm}")
+        lo, hi = self.scale_range
+        if not 0 < lo <= hi:
+            raise ValueError(f"scale_range must be (low, high) with 0 < low <= high, got {self.scale_range}")
+
+
+class View(NamedTuple):
+    """One augmented pose of the template's rays."""
+
+    rotation: Tensor      # (3, 3) float64, template frame -> world
+    shift_mm: Tensor      # (3,) float64, seed offset from the landmark, world mm
+    scale: float          # zoom: the sampling step is step_mm * scale
+
+
+IDENTITY_VIEW = View(torch.eye(3, dtype=torch.float64), torch.zeros(3, dtype=torch.float64), 1.0)
+
+
+def random_rotation(generator: torch.Generator, dtype: torch.dtype = torch.float64) -> Tensor:
+    """A uniformly random 3D rotation (3, 3): QR of a Gaussian matrix with the signs fixed.
+
+    Fixing the signs of R's diagonal makes Q Haar-distributed on O(3); flipping one column when
+    det Q = -1 keeps it a proper rotation (still uniform on SO(3)).
+    """
+    q, r = torch.linalg.qr(torch.randn(3, 3, generator=generator, dtype=dtype))
+    q = q * torch.sign(torch.diagonal(r))[None, :]
+    if torch.det(q) < 0:
+        q[:, 0] = -q[:, 0]
+    return q
+
+
+def draw_view(ranges: ViewRanges, generator: torch.Generator) -> View:
+    """One view: shift uniform per axis in +-shift_mm, a random rotation, scale uniform in range.
+
+    The draws happen in a fixed order (shift, rotation, scale) so a seed gives the same views
+    however the caller uses them.
+    """
+    shift_mm = (torch.rand(3, generator=generator, dtype=torch.float64) * 2 - 1) * ranges.shift_mm
+    rotation = random_rotation(generator) if ranges.rotate else torch.eye(3, dtype=torch.float64)
+    lo, hi = ranges.scale_range
+    scale = lo + (hi - lo) * float(torch.rand(1, generator=generator))            # float32 draw, as before
+    return View(rotation, shift_mm, scale)
+
+
+def view_rays(view: View, directions: Tensor, seed_mm: Tensor) -> tuple[Tensor, Tensor]:
+    """The view's rays: origins (V, 3) at seed + shift, world mm, and turned directions (V, 3).
+
+    Args:
+        view: the pose.
+        directions: (V, 3) unit template directions, template frame.
+        seed_mm: (3,) the landmark, world mm.
+    """
+    world = directions.to(torch.float64) @ view.rotation.T                      # (V, 3)
+    origin = torch.as_tensor(seed_mm, dtype=torch.float64) + view.shift_mm      # (3,)
+    return origin.expand_as(world), world

@@ -1,0 +1,79 @@
+"""Build the one-shot sphere model from a plain specification: a ray encoder, then a graph network.
+
+Chapters "Message passing" and "One-shot pericardium". The specification is what a checkpoint
+stores, so `wof predict` rebuilds the very network `wof fit` trained from the file alone.
+Rays are (V, S) intensities in HU of one icosphere template; outputs (V, n_outputs) are in units
+of the ray length.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Any
+
+from torch import Tensor, nn
+
+from wof_teach import mae, raycast
+from wof_teach.nn import GAT, GEMCNN, GEMUNet, RayEncoder
+from wof_teach.priors import Mesh, icosphere
+
+GRAPHS = {"gat": GAT, "gem-cnn": GEMCNN, "gem-unet": GEMUNet}
+ENCODERS = ("conv", "mae", "mae-tuned")   # 1D ResNet trained with the net; the MAE frozen / fine-tuned
+
+
+class SphereModel(nn.Module):
+    """Ray encoder then a graph network: rays (V, S) in HU of one template -> (V, C_out).
+
+    The output is in units of the ray length (n_samples * step_mm of the view that made the rays).
+    """
+
+    def __init__(self, encoder: nn.Module, graph: nn.Module) -> None:
+        super().__init__()
+        self.encoder, self.graph = encoder, graph
+
+    def forward(self, rays_hu: Tensor, mesh: Mesh) -> Tensor:
+        x = self.encoder(raycast.normalize_hu(rays_hu, raycast.CT_WINDOW_HU))   # (V, C)
+        return self.graph(x, mesh)                                               # (V, C_out)
+
+
+@dataclass(frozen=True)
+class ModelSpec:
+    """Everything needed to rebuild a SphereModel (weights aside)."""
+
+    graph: str = "gat"              # one of GRAPHS
+    encoder: str = "conv"           # one of ENCODERS
+    n_outputs: int = 1              # per ray: 1 (pericardium), 2 (LV: r_in, r_myo)
+    level: int = 4                  # icosphere level of the template (paper: 4)
+    mae_config: str = "teach"       # the MAE's config name, for encoder "mae" / "mae-tuned"
+
+    def __post_init__(self) -> None:
+        if self.graph not in GRAPHS:
+            raise ValueError(f"graph {self.graph!r}: expected one of {sorted(GRAPHS)}")
+        if self.encoder not in ENCODERS:
+            raise ValueError(f"encoder {self.encoder!r}: expected one of {list(ENCODERS)}")
+        if not 0 <= self.level <= 6:
+            raise ValueError(f"level {self.level}: expected an icosphere level 0..6")
+
+    def to_record(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def build_model(spec: ModelSpec, *, pretrained: mae.SphereMAE | None = None) -> SphereModel:
+    """A fresh SphereModel for `spec`.
+
+    Args:
+        spec: graph, encoder, outputs and template level.
+        pretrained: the MAE whose encoder to use for encoder "mae"/"mae-tuned" (default: the
+            shipped checkpoint of spec.mae_config). Loading a checkpoint overwrites it anyway.
+    """
+    template = icosphere(spec.level)
+    if spec.encoder == "conv":
+        encoder: nn.Module = RayEncoder()
+        width = encoder.out_channels
+    else:
+        source = pretrained if pretrained is not None else mae.load_pretrained(spec.mae_config)
+        encoder = mae.FrozenMAEEncoder(source, template.sphere.directions)
+        if spec.encoder == "mae-tuned":
+            encoder.encoder.requires_grad_(True)
+        width = encoder.out_channels
+    return SphereModel(encoder, GRAPHS[spec.graph](width, spec.n_outputs))
