@@ -46,7 +46,8 @@ def read_checkpoint(path: str | Path, kind: str) -> dict[str, Any]:
     try:
         record = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as err:  # torch raises several types for truncated or foreign files
-        raise ValueError(f"{path}: not a readable torch checkpoint ({type(err).__name__}: {err})") from None
+        first_line = str(err).strip().splitlines()[0] if str(err).strip() else ""
+        raise ValueError(f"{path}: not a readable torch checkpoint ({type(err).__name__}: {first_line})") from None
     found = record.get("format") if isinstance(record, dict) else None
     if found != FORMATS[kind]:
         other = next((k for k, f in FORMATS.items() if f == found), None)

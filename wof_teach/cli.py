@@ -7,6 +7,9 @@ file or argument and what is wrong, with exit code 2.
     wof --version
     wof doctor          check that this machine can run the book (torch, off-screen 3D)
     wof pretrain --data DIR... --out mae.pt [--config teach|paper] [--steps N] [--resume]
+    wof fit      --task pericardium|lv-myo --train SUBJECT [...] --out model.pt
+                 [--model gat|gem-cnn|gem-unet] [--encoder conv|mae|mae-tuned] [--steps N] [--seed S]
+    wof predict  --model model.pt --subject SUBJECT [...] --out OUTDIR [--format .vtp .stl .ply]
 
 Data-parallel pretraining: launch the same command under torchrun, e.g.
     torchrun --nproc_per_node 2 -m wof_teach.cli pretrain --data phantoms/ --out mae.pt
@@ -110,6 +113,28 @@ def pretrain(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def fit(args: argparse.Namespace) -> int:
+    """Fit a one-shot model on annotated subject folders and write its checkpoint."""
+    from wof_teach import pipeline
+
+    result = pipeline.fit_checkpoint(args.task, args.train, args.out, graph=args.model,
+                                     encoder=args.encoder, level=args.level, steps=args.steps,
+                                     seed=args.seed, progress=not args.no_progress)
+    print(f"wof fit: {args.task}, {len(result.losses)} steps in {result.seconds / 60:.1f} min, "
+          f"last loss {result.losses[-1]:.2f} mm; wrote {result.path}")
+    return EXIT_OK
+
+
+def predict(args: argparse.Namespace) -> int:
+    """Mesh subject folders with a fitted model: masks/ and meshes/ per subject."""
+    from wof_teach import pipeline
+
+    folders = pipeline.predict_folders(args.model, args.subject, args.out, formats=args.format,
+                                       overwrite=args.overwrite, progress=not args.no_progress)
+    print(f"wof predict: {len(folders)} subject{'s' if len(folders) > 1 else ''}; wrote {args.out}")
+    return EXIT_OK
+
+
 def _pretrain_config(args: argparse.Namespace, config_name: str, n_subjects: int):
     """The run's PretrainConfig: the named preset with the options given on the command line."""
     from wof_teach import pretrain as mae_pretrain
@@ -160,6 +185,34 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--save-every", type=int, default=100, help="write the checkpoint every N steps")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(run=pretrain)
+
+    p = sub.add_parser("fit", help="fit a one-shot model on one (or a few) annotated subject folders")
+    p.add_argument("--task", required=True, choices=["pericardium", "lv-myo"], help="what to mesh")
+    p.add_argument("--train", nargs="+", required=True, metavar="SUBJECT",
+                   help="annotated subject folders (the task's masks and landmark)")
+    p.add_argument("--out", required=True, help="checkpoint file to write (atomically)")
+    p.add_argument("--model", choices=["gat", "gem-cnn", "gem-unet"],
+                   help="graph network (default: gem-unet for the pericardium, gem-cnn for the LV)")
+    p.add_argument("--encoder", choices=["conv", "mae", "mae-tuned"],
+                   help="ray encoder: the 1D ResNet, the shipped MAE frozen, or fine-tuned (default mae)")
+    p.add_argument("--level", type=int, default=3, help="icosphere level of the template (default 3 "
+                                                         "= 642 rays on CPU; the paper uses 4)")
+    p.add_argument("--steps", type=int, help="optimiser steps of 10 views (default 280, appendix A.3)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the weights and of every view")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(run=fit)
+
+    p = sub.add_parser("predict", help="mesh subject folders with a fitted model")
+    p.add_argument("--model", required=True, help="checkpoint written by wof fit")
+    p.add_argument("--subject", nargs="+", required=True, metavar="SUBJECT",
+                   help="subject folders (image and the task's landmark)")
+    p.add_argument("--out", required=True, help="output folder (one subject: straight into it; "
+                                                "several: one folder each, named after it)")
+    p.add_argument("--format", nargs="+", default=[".vtp"], metavar="EXT",
+                   help="mesh formats among .vtp .stl .ply (default .vtp)")
+    p.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(run=predict)
     return parser
 
 
@@ -171,7 +224,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_BAD_INPUT
     try:
         return args.run(args)
-    except (ValueError, FileNotFoundError) as err:
+    except (ValueError, FileNotFoundError, PermissionError) as err:
         print(f"wof {args.command}: error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
 

@@ -503,6 +503,16 @@ def _write_nifti_gz(path: Path, data: np.ndarray, affine: np.ndarray) -> None:
         gz.write(img.to_bytes())
 
 
+def write_mask(path: PathLike, mask: np.ndarray, affine: np.ndarray) -> Path:
+    """Write a bool mask (I, J, K) as uint8 0/1 .nii.gz on the grid of `affine` (4, 4), the way
+    subject folders hold masks (masks/<structure>.nii.gz)."""
+    path = Path(path)
+    if not str(path).endswith(NIFTI_SUFFIX):
+        raise ValueError(f"{path}: a mask file must end in {NIFTI_SUFFIX}")
+    _write_nifti_gz(path, np.asarray(mask, dtype=bool).astype(np.uint8), np.asarray(affine, dtype=np.float64))
+    return path
+
+
 def _rounded(values: np.ndarray) -> list:
     """Array -> nested lists of Python floats rounded to JSON_DECIMALS; -0.0 becomes 0.0."""
     return (np.round(np.asarray(values, dtype=np.float64), JSON_DECIMALS) + 0.0).tolist()

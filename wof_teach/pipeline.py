@@ -1,0 +1,178 @@
+"""`wof fit` and `wof predict` as library calls: subject folders in, a checkpoint or mesh folders out.
+
+Chapters "One-shot pericardium" and "Your own data". Each function owns its configuration (the
+paper's defaults per task, appendix A.3), checks every input before it writes anything, and
+writes all or nothing (a checkpoint through a temporary file, an output folder built aside and
+renamed into place).
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, NamedTuple, Sequence
+
+import torch
+from tqdm.auto import tqdm
+
+from wof_teach import checkpoint, io, mae
+from wof_teach.model import ModelSpec, SphereModel, build_model
+from wof_teach.priors import icosphere
+from wof_teach.surfaces import MESH_FORMATS, write_mesh
+from wof_teach.tasks import SphereTask, get_task
+from wof_teach.train import FitConfig, fit, paper_config, predict, training_scan
+
+MESHES_DIR = "meshes"
+# CPU trade-off: a level-4 step (2562 rays) costs ~5x a level-3 step (642 rays); the paper uses 4.
+DEFAULT_LEVEL = 3
+
+
+@dataclass(frozen=True)
+class FitDefaults:
+    """The network a task gets when the command names none."""
+
+    graph: str
+    encoder: str
+
+
+# The paper's best (GEM-UNet + MAE for the pericardium, GEM-CNN + MAE for the LV).
+DEFAULTS = {"pericardium": FitDefaults("gem-unet", "mae"), "lv-myo": FitDefaults("gem-cnn", "mae")}
+
+
+class FitResult(NamedTuple):
+    path: Path                 # the checkpoint written
+    losses: list[float]        # per step, mm
+    seconds: float
+
+
+def fit_checkpoint(task_name: str, train_paths: Sequence[str | Path], out: str | Path, *,
+                   graph: str | None = None, encoder: str | None = None, level: int = DEFAULT_LEVEL,
+                   steps: int | None = None, seed: int = 0, progress: bool = True,
+                   **config_changes: Any) -> FitResult:
+    """Fit task `task_name` on the annotated subject folders `train_paths`; write checkpoint `out`.
+
+    Args:
+        task_name: "pericardium" or "lv-myo".
+        train_paths: subject folders with the task's masks and landmark.
+        out: checkpoint file (written atomically; an existing file is replaced).
+        graph, encoder: the network (default: DEFAULTS[task_name]).
+        level: icosphere level of the template.
+        steps: optimiser steps (default: the paper's 280).
+        seed: initial weights and every augmented view.
+        config_changes: any other FitConfig field.
+    """
+    task = get_task(task_name)
+    defaults = DEFAULTS[task.name]
+    spec = ModelSpec(graph or defaults.graph, encoder or defaults.encoder, task.n_outputs, level)
+    config = paper_config(task, level=level, seed=seed, **({"steps": steps} if steps else {}), **config_changes)
+    out = _checked_output_file(out, "--out")
+    if not train_paths:
+        raise ValueError("--train: name at least one annotated subject folder")
+    subjects = [io.load_subject(p, require=[*task.structures, task.landmark]) for p in train_paths]
+    scans = [training_scan(s, task) for s in subjects]
+    torch.manual_seed(seed)
+    model = build_model(spec).to(_device())
+    bar = tqdm(total=config.steps, desc=f"wof fit {task.name}", unit="step", disable=not progress)
+
+    def advance(step: int, loss_mm: float) -> None:
+        bar.set_postfix(loss_mm=f"{loss_mm:.2f}", refresh=False)
+        bar.update()
+
+    try:
+        log = fit(model, task, scans, config, advance)
+    finally:
+        bar.close()
+    record = {"format": checkpoint.FORMATS["fit"], "task": task.name, "model_spec": spec.to_record(),
+              "config": config.to_record(), "weights": model.cpu().state_dict(),
+              "training": {"subjects": [str(s.path) for s in subjects], "losses": log.losses,
+                           "seconds": log.seconds, "torch": str(torch.__version__)}}
+    return FitResult(checkpoint.save_checkpoint(record, out), log.losses, log.seconds)
+
+
+class FittedModel(NamedTuple):
+    model: SphereModel
+    task: SphereTask
+    config: FitConfig
+    record: dict[str, Any]
+
+
+def load_fitted(path: str | Path) -> FittedModel:
+    """The model, task and settings in a `wof fit` checkpoint (weights_only: no code runs)."""
+    record = checkpoint.read_checkpoint(path, "fit")
+    try:
+        task = get_task(record["task"])
+        spec = ModelSpec(**record["model_spec"])
+        config = FitConfig.from_record(record["config"])
+    except (KeyError, TypeError, ValueError) as err:
+        raise ValueError(f"{path}: a fit checkpoint with unreadable settings ({err})") from None
+    blank = None if spec.encoder == "conv" else mae.SphereMAE(mae.get_config(spec.mae_config))
+    model = build_model(spec, pretrained=blank)
+    model.load_state_dict(record["weights"])
+    return FittedModel(model.to(_device()).eval(), task, config, record)
+
+
+def predict_folders(model_path: str | Path, subject_paths: Sequence[str | Path], out: str | Path, *,
+                    formats: Sequence[str] = (".vtp",), overwrite: bool = False,
+                    progress: bool = True) -> list[Path]:
+    """Mesh every subject with a fitted model; write masks/ and meshes/ per subject into `out`.
+
+    One subject goes straight into `out`; several go into out/<subject folder name>. The whole
+    of `out` is built aside and renamed into place, so an error or an interruption leaves nothing.
+
+    Returns:
+        The subject output folders (inside `out`).
+    """
+    bad = [f for f in formats if f not in MESH_FORMATS]
+    if bad:
+        raise ValueError(f"--format {' '.join(bad)}: expected some of {' '.join(MESH_FORMATS)}")
+    fitted = load_fitted(model_path)
+    if not subject_paths:
+        raise ValueError("--subject: name at least one subject folder")
+    subjects = [io.load_subject(p, require=[fitted.task.landmark]) for p in subject_paths]
+    names = [Path(p).resolve().name for p in subject_paths]
+    if len(set(names)) < len(names):
+        raise ValueError(f"--subject: folder names repeat ({', '.join(names)}); each subject's output "
+                         "folder is named after it")
+    out = _checked_output_dir(out, overwrite)
+    template = icosphere(fitted.config.level)          # one template: its geometry is cached on it
+    with io.atomic_folder(out, overwrite=overwrite) as tmp:
+        folders = []
+        for subject, name in tqdm(list(zip(subjects, names)), desc="wof predict", unit="subject",
+                                  disable=not progress or len(subjects) == 1):
+            dest = tmp if len(subjects) == 1 else tmp / name
+            (dest / io.MASKS_DIR).mkdir(parents=True)
+            (dest / MESHES_DIR).mkdir()
+            result = predict(fitted.model, fitted.task, subject, fitted.config, template=template)
+            for structure, mask in result.masks.items():
+                io.write_mask(dest / io.MASKS_DIR / f"{structure}{io.NIFTI_SUFFIX}", mask, subject.affine)
+            for surface, mesh in result.surfaces.items():
+                for suffix in formats:
+                    write_mesh(mesh, dest / MESHES_DIR / f"{surface}{suffix}")
+            folders.append(out if len(subjects) == 1 else out / name)
+    return folders
+
+
+def _device() -> torch.device:
+    return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+
+
+def _checked_output_file(path: str | Path, what: str) -> Path:
+    path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"{what} {path}: is a folder; name the file to write (e.g. {path / 'model.pt'})")
+    parent = Path(os.path.abspath(path)).parent
+    existing = next(p for p in (parent, *parent.parents) if p.exists())
+    if not os.access(existing, os.W_OK):
+        raise ValueError(f"{what} {path}: cannot write into {existing} (permission denied)")
+    return path
+
+
+def _checked_output_dir(path: str | Path, overwrite: bool) -> Path:
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise ValueError(f"--out {path}: exists and is a file; name a folder to write")
+    if path.exists() and not overwrite:
+        raise ValueError(f"--out {path}: exists; pass --overwrite to replace it, or name a new folder")
+    _checked_output_file(path, "--out")
+    return path
