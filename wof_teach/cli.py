@@ -224,7 +224,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_BAD_INPUT
     try:
         return args.run(args)
-    except (ValueError, FileNotFoundError, PermissionError) as err:
+    except (ValueError, OSError) as err:   # OSError: unreadable or unwritable files
         print(f"wof {args.command}: error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
 

@@ -163,6 +163,8 @@ def _checked_output_file(path: str | Path, what: str) -> Path:
         raise ValueError(f"{what} {path}: is a folder; name the file to write (e.g. {path / 'model.pt'})")
     parent = Path(os.path.abspath(path)).parent
     existing = next(p for p in (parent, *parent.parents) if p.exists())
+    if not existing.is_dir():
+        raise ValueError(f"{what} {path}: {existing} is a file, not a folder")
     if not os.access(existing, os.W_OK):
         raise ValueError(f"{what} {path}: cannot write into {existing} (permission denied)")
     return path

@@ -1,0 +1,191 @@
+"""`wof fit` and `wof predict` end to end on a small phantom: outputs, invariances and bad input."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from dataclasses import replace
+from pathlib import Path
+
+import nibabel as nib
+import numpy as np
+import pytest
+import torch
+
+from data_synth import cohort
+from wof_teach import cli, io, metrics, pipeline, train
+from wof_teach.surfaces import read_mesh
+
+EXIT_BAD_INPUT = 2
+
+
+@pytest.fixture(scope="module")
+def subjects(tmp_path_factory):
+    """Two heart phantoms at 2 mm (train, test) written as subject folders."""
+    root = tmp_path_factory.mktemp("subjects")
+    return [cohort.write_subject(root / name, "heart", seed, spacing_mm=np.array([2.0, 2.0, 2.0]))
+            for name, seed in (("train", 41), ("test", 42))]
+
+
+@pytest.fixture(scope="module")
+def model_path(subjects, tmp_path_factory):
+    out = tmp_path_factory.mktemp("model") / "lv.pt"
+    assert cli.main(["fit", "--task", "lv-myo", "--train", str(subjects[0]), "--out", str(out),
+                     "--model", "gat", "--encoder", "conv", "--level", "1", "--steps", "3",
+                     "--no-progress"]) == 0
+    return out
+
+
+def fail(capsys, argv: list[str]) -> str:
+    """Run `wof argv`, assert exit 2 with one line on stderr, and return that line."""
+    assert cli.main(argv) == EXIT_BAD_INPUT
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1, err
+    return err
+
+
+def test_checkpoint_holds_everything_predict_needs(model_path, subjects):
+    fitted = pipeline.load_fitted(model_path)
+    assert fitted.task.name == "lv-myo" and fitted.config.level == 1 and fitted.config.steps == 3
+    assert fitted.record["training"]["subjects"] == [str(subjects[0])]
+    assert len(fitted.record["training"]["losses"]) == 3
+
+
+def test_predict_writes_masks_on_the_subjects_grid_and_meshes_in_world_mm(model_path, subjects, tmp_path):
+    out = tmp_path / "pred"
+    assert cli.main(["predict", "--model", str(model_path), "--subject", str(subjects[1]),
+                     "--out", str(out), "--format", ".vtp", ".stl", "--no-progress"]) == 0
+    subject = io.load_subject(subjects[1])
+    for structure in ("lv_cavity", "lv_myocardium"):
+        img = nib.load(out / "masks" / f"{structure}.nii.gz")
+        np.testing.assert_allclose(img.affine, subject.affine, atol=1e-5)
+        assert img.shape == subject.shape and set(np.unique(np.asarray(img.dataobj))) <= {0, 1}
+    endo = read_mesh(out / "meshes" / "lv_endocardium.vtp")
+    epi = read_mesh(out / "meshes" / "lv_epicardium.vtp")
+    seed = subject.landmarks_mm["lv_center"]
+    r_endo = np.linalg.norm(endo.vertices.numpy() - seed, axis=1)
+    r_epi = np.linalg.norm(epi.vertices.numpy() - seed, axis=1)
+    assert np.all(r_epi >= r_endo - 1e-5)                                         # nested, ray by ray
+    assert (out / "meshes" / "lv_epicardium.stl").stat().st_size == 84 + 50 * epi.n_faces
+
+
+def test_several_subjects_get_one_folder_each(model_path, subjects, tmp_path):
+    out = tmp_path / "pred"
+    assert cli.main(["predict", "--model", str(model_path), "--subject", *map(str, subjects),
+                     "--out", str(out), "--no-progress"]) == 0
+    assert sorted(p.name for p in out.iterdir()) == ["test", "train"]
+    assert (out / "train" / "masks" / "lv_cavity.nii.gz").is_file()
+
+
+def _permuted_flipped(subject: io.Subject) -> io.Subject:
+    """The same physical image with voxel axes permuted (k, i, j) and the new first axis flipped."""
+    def move(a: np.ndarray) -> np.ndarray:
+        return np.ascontiguousarray(np.transpose(a, (2, 0, 1))[::-1])
+    perm = np.zeros((4, 4))
+    perm[[0, 1, 2], [2, 0, 1]] = 1.0                       # new index (k, i, j) <- old (i, j, k)
+    perm[3, 3] = 1.0
+    n_k = subject.shape[2]
+    flip = np.diag([-1.0, 1.0, 1.0, 1.0])
+    flip[0, 3] = n_k - 1                                   # new k' = n_k - 1 - k
+    new_to_old = np.linalg.inv(flip @ perm)                # new voxel index -> old voxel index
+    return replace(subject, image_hu=move(subject.image_hu), affine=subject.affine @ new_to_old,
+                   masks={k: move(v) for k, v in subject.masks.items()})
+
+
+def test_the_same_physical_image_in_another_voxel_order_gives_the_same_prediction(model_path, subjects):
+    fitted = pipeline.load_fitted(model_path)
+    subject = io.load_subject(subjects[1])
+    a = train.predict(fitted.model, fitted.task, subject, fitted.config)
+    b = train.predict(fitted.model, fitted.task, _permuted_flipped(subject), fitted.config)
+    for name in a.radii_mm:
+        torch.testing.assert_close(a.radii_mm[name], b.radii_mm[name], atol=1e-3, rtol=0)
+    moved = _permuted_flipped(replace(subject, masks=a.masks)).masks
+    for structure in a.masks:
+        assert metrics.dice(moved[structure], b.masks[structure]) > 0.99
+
+
+def test_an_int16_copy_gives_the_same_prediction(model_path, subjects):
+    fitted = pipeline.load_fitted(model_path)
+    subject = io.load_subject(subjects[1])
+    as_int16 = replace(subject, image_hu=np.round(subject.image_hu).astype(np.int16))
+    a = train.predict(fitted.model, fitted.task, subject, fitted.config)
+    b = train.predict(fitted.model, fitted.task, as_int16, fitted.config)
+    for structure in a.masks:
+        assert metrics.dice(a.masks[structure], b.masks[structure]) > 0.99
+
+
+# --- bad input -------------------------------------------------------------------------------
+
+def test_fit_names_a_missing_mask(subjects, tmp_path, capsys):
+    bare = tmp_path / "bare"
+    shutil.copytree(subjects[0], bare)
+    (bare / "masks" / "lv_myocardium.nii.gz").unlink()
+    err = fail(capsys, ["fit", "--task", "lv-myo", "--train", str(bare), "--out", str(tmp_path / "m.pt")])
+    assert "lv_myocardium" in err and str(bare) in err
+    assert not (tmp_path / "m.pt").exists()
+
+
+def test_fit_names_a_missing_landmark(subjects, tmp_path, capsys):
+    bare = tmp_path / "bare"
+    shutil.copytree(subjects[0], bare)
+    (bare / "landmarks.json").unlink()
+    err = fail(capsys, ["fit", "--task", "pericardium", "--train", str(bare), "--out", str(tmp_path / "m.pt")])
+    assert "pericardium_center" in err
+
+
+def test_predict_names_a_missing_image(model_path, tmp_path, capsys):
+    (tmp_path / "empty").mkdir()
+    err = fail(capsys, ["predict", "--model", str(model_path), "--subject", str(tmp_path / "empty"),
+                        "--out", str(tmp_path / "out")])
+    assert "image.nii.gz: missing" in err
+    assert not (tmp_path / "out").exists()
+
+
+def test_predict_names_a_landmark_outside_the_image(model_path, subjects, tmp_path, capsys):
+    moved = tmp_path / "moved"
+    shutil.copytree(subjects[1], moved)
+    landmarks = json.loads((moved / "landmarks.json").read_text())
+    landmarks["lv_center"] = [5000.0, 0.0, 0.0]
+    (moved / "landmarks.json").write_text(json.dumps(landmarks))
+    err = fail(capsys, ["predict", "--model", str(model_path), "--subject", str(moved), "--out", str(tmp_path / "out")])
+    assert "lv_center" in err and "outside" in err
+
+
+def test_predict_names_nan_voxels(model_path, subjects, tmp_path, capsys):
+    broken = tmp_path / "nan"
+    shutil.copytree(subjects[1], broken)
+    img = nib.load(broken / "image.nii.gz")
+    data = np.asarray(img.dataobj, dtype=np.float32)
+    data[0, 0, 0] = np.nan
+    nib.save(nib.Nifti1Image(data, img.affine), broken / "image.nii.gz")
+    err = fail(capsys, ["predict", "--model", str(model_path), "--subject", str(broken), "--out", str(tmp_path / "out")])
+    assert "not finite" in err
+
+
+def test_predict_refuses_a_checkpoint_of_another_kind(subjects, tmp_path, capsys):
+    from wof_teach import mae
+    err = fail(capsys, ["predict", "--model", str(mae.pretrained_path("teach")), "--subject", str(subjects[1]),
+                        "--out", str(tmp_path / "out")])
+    assert "is a mae checkpoint" in err and "wof fit" in err
+
+
+def test_predict_refuses_an_output_under_a_file(model_path, subjects, tmp_path, capsys):
+    (tmp_path / "file").write_text("x")
+    err = fail(capsys, ["predict", "--model", str(model_path), "--subject", str(subjects[1]),
+                        "--out", str(tmp_path / "file" / "out")])
+    assert "is a file" in err
+
+
+def test_an_interrupted_predict_leaves_nothing_behind(model_path, subjects, tmp_path, monkeypatch):
+    calls = []
+
+    def interrupted(mesh, path):
+        calls.append(path)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        Path(path).write_text("partial")
+
+    monkeypatch.setattr(pipeline, "write_mesh", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        pipeline.predict_folders(model_path, subjects, tmp_path / "out", progress=False)
+    assert list(tmp_path.iterdir()) == []
