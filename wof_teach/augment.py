@@ -22,6 +22,15 @@ class ViewRanges:
     shift_mm: float = 40.0                            # seed offset per axis, uniform in +-shift_mm
     scale_range: tuple[float, float] = (0.7, 1.4)     # RandomScale
     rotate: bool = True                               # RandomRotate "any"
+    # Intensity draws (not in the paper; off by default): HU -> HU * gain + offset + noise, so a
+    # fit on one scan meets other contrast protocols, scanners and noise levels.
+    gain_range: tuple[float, float] = (1.0, 1.0)      # contrast gain about 0 HU (water)
+    offset_hu: float = 0.0                            # offset, uniform in +-offset_hu
+    noise_hu: float = 0.0                             # Gaussian noise, std uniform in [0, noise_hu]
+
+    @property
+    def changes_intensity(self) -> bool:
+        return self.gain_range != (1.0, 1.0) or self.offset_hu > 0 or self.noise_hu > 0
 
     def __post_init__(self) -> None:
         if not self.shift_mm >= 0:
@@ -29,6 +38,9 @@ class ViewRanges:
         lo, hi = self.scale_range
         if not 0 < lo <= hi:
             raise ValueError(f"scale_range must be (low, high) with 0 < low <= high, got {self.scale_range}")
+        if not (0 < self.gain_range[0] <= self.gain_range[1] and self.offset_hu >= 0 and self.noise_hu >= 0):
+            raise ValueError(f"gain_range must be (low, high) with 0 < low <= high and offset_hu, noise_hu "
+                             f"at least 0; got {self.gain_range}, {self.offset_hu}, {self.noise_hu}")
 
 
 class View(NamedTuple):
@@ -37,6 +49,9 @@ class View(NamedTuple):
     rotation: Tensor      # (3, 3) float64, template frame -> world
     shift_mm: Tensor      # (3,) float64, seed offset from the landmark, world mm
     scale: float          # zoom: the sampling step is step_mm * scale
+    gain: float = 1.0     # intensities HU * gain + offset_hu (+ noise, see `view_intensities`)
+    offset_hu: float = 0.0
+    noise_hu: float = 0.0  # standard deviation of the added Gaussian noise, HU
 
 
 IDENTITY_VIEW = View(torch.eye(3, dtype=torch.float64), torch.zeros(3, dtype=torch.float64), 1.0)
@@ -58,14 +73,30 @@ def random_rotation(generator: torch.Generator, dtype: torch.dtype = torch.float
 def draw_view(ranges: ViewRanges, generator: torch.Generator) -> View:
     """One view: shift uniform per axis in +-shift_mm, a random rotation, scale uniform in range.
 
-    The draws happen in a fixed order (shift, rotation, scale) so a seed gives the same views
-    however the caller uses them.
+    The draws happen in a fixed order (shift, rotation, scale, then the intensity draws only when
+    `ranges` asks for them) so a seed gives the same views however the caller uses them.
     """
     shift_mm = (torch.rand(3, generator=generator, dtype=torch.float64) * 2 - 1) * ranges.shift_mm
     rotation = random_rotation(generator) if ranges.rotate else torch.eye(3, dtype=torch.float64)
     lo, hi = ranges.scale_range
     scale = lo + (hi - lo) * float(torch.rand(1, generator=generator))            # float32 draw, as before
-    return View(rotation, shift_mm, scale)
+    if not ranges.changes_intensity:
+        return View(rotation, shift_mm, scale)
+    u = torch.rand(3, generator=generator, dtype=torch.float64)                   # gain, offset, noise
+    g_lo, g_hi = ranges.gain_range
+    return View(rotation, shift_mm, scale, gain=g_lo + (g_hi - g_lo) * float(u[0]),
+                offset_hu=(2 * float(u[1]) - 1) * ranges.offset_hu, noise_hu=float(u[2]) * ranges.noise_hu)
+
+
+def view_intensities(view: View, rays_hu: Tensor, generator: torch.Generator) -> Tensor:
+    """The view's intensity change applied to sampled rays (R, S), HU -> HU.
+
+    The noise is drawn per sample from `generator` (only when view.noise_hu > 0).
+    """
+    out = rays_hu * view.gain + view.offset_hu
+    if view.noise_hu > 0:
+        out = out + view.noise_hu * torch.randn(rays_hu.shape, generator=generator, dtype=rays_hu.dtype)
+    return out
 
 
 def view_rays(view: View, directions: Tensor, seed_mm: Tensor) -> tuple[Tensor, Tensor]:

@@ -179,7 +179,7 @@ def draw_view(sources: Sequence[RaySource], directions: Tensor, config: Pretrain
     """One augmented view (appendix A.2): a random subject, offset, rotation and scale; (R, S) rays."""
     index = int(torch.randint(len(sources), (1,), generator=generator))
     view = augment.draw_view(augment.ViewRanges(config.shift_mm, config.scale_range), generator)
-    rotation, shift_mm, scale = view
+    rotation, shift_mm, scale = view.rotation, view.shift_mm, view.scale
     return cast_view(sources[index], directions, rotation, shift_mm, scale, config)
 
 

@@ -59,6 +59,9 @@ class FitConfig:
     step_mm: float = raycast.SPHERE_STEP_MM
     shift_mm: float = 10.0              # seed displacement per axis, uniform in +-shift (paper: 40 / 10)
     scale_range: tuple[float, float] = (0.7, 1.4)   # paper: RandomScale [0.7, 1.4]
+    gain_range: tuple[float, float] = (1.0, 1.0)    # intensity draws (augment.ViewRanges; not in the paper)
+    offset_hu: float = 0.0
+    noise_hu: float = 0.0
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -68,11 +71,12 @@ class FitConfig:
         if not (self.learning_rate > 0 and self.step_mm > 0 and self.warmup_steps >= 0):
             raise ValueError(f"learning_rate and step_mm must be positive and warmup_steps at least 0, "
                              f"got {self.learning_rate}, {self.step_mm}, {self.warmup_steps}")
-        ViewRanges(self.shift_mm, self.scale_range)          # checks shift and scale
+        self.views                                           # checks the augmentation ranges
 
     @property
     def views(self) -> ViewRanges:
-        return ViewRanges(self.shift_mm, tuple(self.scale_range))
+        return ViewRanges(self.shift_mm, tuple(self.scale_range), gain_range=tuple(self.gain_range),
+                          offset_hu=self.offset_hu, noise_hu=self.noise_hu)
 
     @property
     def length_mm(self) -> float:
@@ -84,7 +88,8 @@ class FitConfig:
 
     @classmethod
     def from_record(cls, record: dict[str, Any]) -> FitConfig:
-        return cls(**{**record, "betas": tuple(record["betas"]), "scale_range": tuple(record["scale_range"])})
+        tuples = {k: tuple(record[k]) for k in ("betas", "scale_range", "gain_range") if k in record}
+        return cls(**{**record, **tuples})
 
 
 def paper_config(task: SphereTask, **changes: Any) -> FitConfig:
@@ -129,13 +134,14 @@ class FitLog(NamedTuple):
 
 
 def view_batch(scan: TrainingScan, task: SphereTask, directions: Tensor, view: augment.View,
-               config: FitConfig) -> tuple[Tensor, Tensor, float]:
+               config: FitConfig, generator: torch.Generator) -> tuple[Tensor, Tensor, float]:
     """One view's rays (V, S) in HU, its targets (V, T) in mm, and its ray length in mm."""
     origins, world = augment.view_rays(view, directions, scan.seed_mm)               # (V, 3) each
     step_mm = config.step_mm * view.scale                                             # zoom the image
     length_mm = config.n_samples * step_mm
     with torch.no_grad():
         rays = scan.caster.sample(origins.float(), world.float(), config.n_samples, step_mm)   # (V, S)
+        rays = augment.view_intensities(view, rays, generator)
         target = task.targets_mm(scan.masks, origins, world, length_mm, TARGET_STEP_MM)
     return rays, target, length_mm
 
@@ -175,7 +181,7 @@ def fit(model: SphereModel, task: SphereTask, scans: Sequence[TrainingScan], con
         for i in range(config.batch_size):
             scan = scans[(step * config.batch_size + i) % len(scans)]
             view = augment.draw_view(config.views, gen)
-            rays, target, length_mm = view_batch(scan, task, directions, view, config)
+            rays, target, length_mm = view_batch(scan, task, directions, view, config, gen)
             prediction_mm = model(rays.to(device), template) * length_mm              # (V, n_outputs)
             loss = task.loss(prediction_mm, target.to(device, prediction_mm.dtype)) / config.batch_size
             loss.backward()

@@ -1,0 +1,206 @@
+"""One-shot fold tables: train on one phantom, test on unseen ones, beside the trivial predictor.
+
+Issue 12's measure. For each phantom style and each fold, one training phantom (a different one
+per fold) is fitted with `pipeline.fit_checkpoint`'s engine (appendix A.3 unless told otherwise),
+then every test phantom (never trained on, shared by the folds) is predicted from its landmark and
+scored against its reference masks: DSC, ASSD and HD95 (mm) per structure. Beside every figure:
+
+- the trivial predictor fitted on the same training phantom: a ball of the training structure's
+  equivalent radius (volume-preserving) around the test landmark; for the myocardium the shell
+  between the balls of the cavity and of cavity + myocardium;
+- the fit on its own training scan (a fit that cannot mesh the scan it saw will not mesh others).
+
+Results go to a JSON file (every subject's scores, the settings, the commit) and a Markdown table
+beside it. Rerun it:
+
+    .venv/bin/python tools/one_shot_folds.py --task pericardium --styles standard lean
+    .venv/bin/python tools/one_shot_folds.py --task lv-myo --models gem-cnn:mae gat:mae gem-cnn:conv --folds 3
+    .venv/bin/python tools/one_shot_folds.py --quick      # CI: a few steps on small phantoms
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import subprocess
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from data_synth.cohort import subject_seeds, write_subject
+from wof_teach import io, metrics, train
+from wof_teach.model import ModelSpec, build_model
+from wof_teach.pipeline import DEFAULT_LEVEL, DEFAULTS
+from wof_teach.priors import icosphere
+from wof_teach.tasks import get_task
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "results"
+TRAIN_COHORT_SEED = 12         # issue 12: subject_seeds(12, folds) are the training phantoms
+TEST_COHORT_SEED = 1212        # the unseen test phantoms
+QUICK = dict(folds=1, n_test=2, steps=2, level=1, spacing_mm=3.0)
+
+
+def git_commit() -> str:
+    try:
+        out = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "HEAD"], capture_output=True, text=True, check=True)
+        dirty = subprocess.run(["git", "-C", str(ROOT), "status", "--porcelain", "--untracked-files=no"],
+                               capture_output=True, text=True).stdout.strip()
+        return out.stdout.strip() + ("+dirty" if dirty else "")
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def phantom_folders(cache: Path, style: str, cohort_seed: int, n: int, spacing_mm: float | None) -> list[Path]:
+    """n heart phantoms of one style as subject folders under `cache` (made once, then reused)."""
+    folders = []
+    for s in subject_seeds(cohort_seed, n):
+        tag = "native" if spacing_mm is None else f"{spacing_mm:g}mm"
+        folder = cache / f"heart_{style}_{tag}_{s}"
+        if not folder.exists():
+            spacing = None if spacing_mm is None else np.full(3, spacing_mm)
+            write_subject(folder, "heart", s, spacing_mm=spacing, **({} if style == "standard" else {"style": style}))
+        folders.append(folder)
+    return folders
+
+
+def equivalent_radius_mm(mask: np.ndarray, affine: np.ndarray) -> float:
+    """Radius of the ball with the mask's volume, mm."""
+    voxel_mm3 = abs(np.linalg.det(affine[:3, :3]))
+    return float((3 * mask.sum() * voxel_mm3 / (4 * np.pi)) ** (1 / 3))
+
+
+def ball_mask(subject: io.Subject, center_mm: np.ndarray, radius_mm: float) -> np.ndarray:
+    """(I, J, K) bool: voxel centres within radius_mm of center_mm (world mm)."""
+    ijk = np.stack(np.meshgrid(*[np.arange(n) for n in subject.shape], indexing="ij"), -1)
+    xyz = ijk @ subject.affine[:3, :3].T + subject.affine[:3, 3]
+    return np.linalg.norm(xyz - center_mm, axis=-1) <= radius_mm
+
+
+def trivial_masks(task_name: str, train_subject: io.Subject, subject: io.Subject) -> dict[str, np.ndarray]:
+    """The trivial predictor fitted on `train_subject`, placed at `subject`'s landmark."""
+    m, a = train_subject.masks, train_subject.affine
+    if task_name == "pericardium":
+        return {"pericardium": ball_mask(subject, subject.landmarks_mm["pericardium_center"],
+                                         equivalent_radius_mm(m["pericardium"], a))}
+    center = subject.landmarks_mm["lv_center"]
+    cavity = ball_mask(subject, center, equivalent_radius_mm(m["lv_cavity"], a))
+    heart = ball_mask(subject, center, equivalent_radius_mm(m["lv_cavity"] | m["lv_myocardium"], a))
+    return {"lv_cavity": cavity, "lv_myocardium": heart & ~cavity}
+
+
+def scores(masks: dict[str, np.ndarray], subject: io.Subject) -> dict[str, dict[str, float]]:
+    """Structure -> DSC, ASSD (mm), HD95 (mm) against the subject's reference masks."""
+    out = {}
+    for structure, mask in masks.items():
+        ref = subject.masks[structure]
+        d = metrics.surface_distances(mask, ref, subject.affine)
+        out[structure] = {"dsc": metrics.dice(mask, ref), "assd_mm": d.assd_mm, "hd95_mm": d.hd95_mm}
+    return out
+
+
+def run_fold(task_name: str, model: str, train_dir: Path, test_dirs: list[Path], args, seed: int) -> dict:
+    task = get_task(task_name)
+    graph, encoder = model.split(":")
+    spec = ModelSpec(graph, encoder, task.n_outputs, args.level)
+    config = train.paper_config(task, level=args.level, seed=seed, **({"steps": args.steps} if args.steps else {}))
+    train_subject = io.load_subject(train_dir)
+    torch.manual_seed(seed)
+    net = build_model(spec)
+    log = train.fit(net, task, [train.training_scan(train_subject, task)], config)
+    template = icosphere(args.level)
+    t0 = time.perf_counter()
+    own = scores(train.predict(net, task, train_subject, config, template=template).masks, train_subject)
+    tests, trivial = [], []
+    for d in test_dirs:
+        subject = io.load_subject(d)
+        tests.append(scores(train.predict(net, task, subject, config, template=template).masks, subject))
+        trivial.append(scores(trivial_masks(task_name, train_subject, subject), subject))
+    return {"train": train_dir.name, "model": model, "seed": seed, "fit_seconds": log.seconds,
+            "predict_seconds_per_subject": (time.perf_counter() - t0) / (len(test_dirs) + 1),
+            "final_loss_mm": float(np.mean(log.losses[-10:])), "own_scan": own, "test": tests,
+            "trivial": trivial, "test_subjects": [d.name for d in test_dirs]}
+
+
+def summary(folds: list[dict], key: str) -> dict[str, dict[str, tuple[float, float]]]:
+    """structure -> metric -> (mean over folds of the per-fold test mean, std over folds)."""
+    per_fold: dict[str, dict[str, list[float]]] = {}
+    for f in folds:
+        rows = f[key] if isinstance(f[key], list) else [f[key]]
+        for structure in rows[0]:
+            for metric in rows[0][structure]:
+                per_fold.setdefault(structure, {}).setdefault(metric, []).append(
+                    float(np.mean([r[structure][metric] for r in rows])))
+    return {s: {m: (float(np.mean(v)), float(np.std(v))) for m, v in ms.items()} for s, ms in per_fold.items()}
+
+
+def markdown(result: dict) -> str:
+    lines = [f"# One-shot {result['task']}: {result['settings']['folds']} folds x "
+             f"{result['settings']['n_test']} unseen phantoms", "",
+             f"commit `{result['commit']}`, {result['date']}, {result['machine']}", "",
+             f"settings: `{json.dumps(result['settings'])}`", "",
+             "| style | model | rows | structure | DSC | ASSD mm | HD95 mm | folds |",
+             "|---|---|---|---|---|---|---|---|"]
+    for style, by_model in result["styles"].items():
+        for model, folds in by_model.items():
+            for key, label in (("test", "unseen"), ("trivial", "trivial ball"), ("own_scan", "own training scan")):
+                for structure, ms in summary(folds, key).items():
+                    cells = [f"{ms[m][0]:.3f} ({ms[m][1]:.3f})" if m == "dsc" else f"{ms[m][0]:.2f} ({ms[m][1]:.2f})"
+                             for m in ("dsc", "assd_mm", "hd95_mm")]
+                    lines.append(f"| {style} | {model} | {label} | {structure} | " + " | ".join(cells) + f" | {len(folds)} |")
+    lines += ["", "mean (standard deviation over folds) of each fold's mean over its test phantoms; "
+              "fit minutes per fold: " + ", ".join(
+                  f"{m} {np.mean([f['fit_seconds'] for f in fs]) / 60:.1f}"
+                  for by in result["styles"].values() for m, fs in by.items())]
+    return "\n".join(lines) + "\n"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--task", default="pericardium", choices=["pericardium", "lv-myo"])
+    parser.add_argument("--styles", nargs="+", default=["standard"])
+    parser.add_argument("--models", nargs="+", help="graph:encoder, e.g. gem-unet:mae (default: the task's default)")
+    parser.add_argument("--folds", type=int, default=5)
+    parser.add_argument("--n-test", type=int, default=10)
+    parser.add_argument("--steps", type=int, help="optimiser steps (default: the paper's 280)")
+    parser.add_argument("--level", type=int, default=DEFAULT_LEVEL)
+    parser.add_argument("--spacing-mm", type=float, help="isotropic phantom spacing (default: the style's own)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--cache", type=Path, default=Path(tempfile.gettempdir()) / "wof_fold_phantoms")
+    parser.add_argument("--out", type=Path, help="JSON to write (default results/one_shot_<task>.json)")
+    parser.add_argument("--quick", action="store_true", help="a tiny run that only checks the script works")
+    args = parser.parse_args()
+    if args.quick:
+        for k, v in QUICK.items():
+            setattr(args, k, v)
+    torch.set_num_threads(args.threads)
+    defaults = DEFAULTS[args.task]
+    models = args.models or [f"{defaults.graph}:{defaults.encoder}"]
+    out = args.out or (RESULTS / f"one_shot_{args.task}{'_quick' if args.quick else ''}.json")
+    result = {"task": args.task, "commit": git_commit(), "date": time.strftime("%Y-%m-%d %H:%M"),
+              "machine": f"{platform.machine()}, {torch.get_num_threads()} torch threads",
+              "settings": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()},
+              "styles": {}}
+    for style in args.styles:
+        train_dirs = phantom_folders(args.cache, style, TRAIN_COHORT_SEED, args.folds, args.spacing_mm)
+        test_dirs = phantom_folders(args.cache, style, TEST_COHORT_SEED, args.n_test, args.spacing_mm)
+        result["styles"][style] = {}
+        for model in models:
+            folds = []
+            for i, train_dir in enumerate(train_dirs):
+                folds.append(run_fold(args.task, model, train_dir, test_dirs, args, args.seed + i))
+                result["styles"][style][model] = folds
+                out.parent.mkdir(parents=True, exist_ok=True)
+                out.write_text(json.dumps(result, indent=1) + "\n")           # after every fold
+                print(f"{style} {model} fold {i}: " + json.dumps(summary([folds[-1]], "test")), flush=True)
+    out.with_suffix(".md").write_text(markdown(result))
+    print(markdown(result))
+
+
+if __name__ == "__main__":
+    main()
