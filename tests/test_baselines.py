@@ -1,12 +1,15 @@
-"""Marching cubes baseline: surfaces in world mm, closed and outward on any affine."""
+"""Marching cubes (and remeshed) baselines: surfaces in world mm, closed and outward on any affine."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
-from skimage import measure
+import torch
+from scipy.spatial.transform import Rotation
 
 from wof_teach import baselines
+from wof_teach.metrics import min_angle_deg
+from wof_teach.priors import Mesh
 
 
 def _ball(shape=(24, 22, 20), center=(11.5, 10.0, 9.5), radius_vox=7.0) -> np.ndarray:
@@ -14,12 +17,49 @@ def _ball(shape=(24, 22, 20), center=(11.5, 10.0, 9.5), radius_vox=7.0) -> np.nd
     return np.linalg.norm(ijk - np.array(center), axis=-1) < radius_vox
 
 
-def test_same_surface_as_scikit_image_in_voxel_space():
-    mask = _ball()
-    vertices, faces = baselines.marching_cubes(mask, np.eye(4))
-    ref_v, ref_f, _, _ = measure.marching_cubes(np.pad(mask.astype(np.float32), 1), 0.5)
-    assert len(vertices) == len(ref_v) and len(faces) == len(ref_f)
-    np.testing.assert_allclose(np.sort(vertices, axis=0), np.sort(ref_v - 1.0, axis=0), atol=1e-6)
+def _rotated_anisotropic_affine() -> np.ndarray:
+    affine = np.eye(4)
+    affine[:3, :3] = Rotation.from_euler("xyz", [20.0, -35.0, 60.0], degrees=True).as_matrix() @ np.diag([0.5, -0.4, 0.7])
+    affine[:3, 3] = [10.0, -5.0, 3.0]
+    return affine
+
+
+def _analytic_ball(affine: np.ndarray, shape=(70, 80, 60), radius_mm=11.0) -> tuple[np.ndarray, np.ndarray]:
+    """A mask of the world ball of radius_mm about the grid centre, and that centre in mm."""
+    center_mm = affine[:3, :3] @ ((np.array(shape) - 1) / 2) + affine[:3, 3]
+    ijk = np.stack(np.meshgrid(*[np.arange(n) for n in shape], indexing="ij"), -1)
+    return np.linalg.norm(ijk @ affine[:3, :3].T + affine[:3, 3] - center_mm, axis=-1) < radius_mm, center_mm
+
+
+def test_vertices_lie_within_half_a_voxel_of_the_analytic_sphere_on_a_rotated_anisotropic_grid():
+    affine = _rotated_anisotropic_affine()
+    mask, center_mm = _analytic_ball(affine)
+    vertices, _ = baselines.marching_cubes(mask, affine)
+    half_voxel_mm = 0.5 * np.abs(np.diag([0.5, -0.4, 0.7])).max()
+    assert np.abs(np.linalg.norm(vertices - center_mm, axis=1) - 11.0).max() < half_voxel_mm
+
+
+def test_enclosed_volume_matches_the_analytic_ball_on_a_rotated_anisotropic_grid():
+    affine = _rotated_anisotropic_affine()
+    mask, _ = _analytic_ball(affine)
+    vertices, faces = baselines.marching_cubes(mask, affine)
+    assert baselines.signed_volume_mm3(vertices, faces) == pytest.approx(4 / 3 * np.pi * 11.0 ** 3, rel=0.02)
+
+
+def test_remeshing_reaches_the_vertex_count_and_stays_on_the_sphere():
+    affine = _rotated_anisotropic_affine()
+    mask, center_mm = _analytic_ball(affine)
+    vertices, faces = baselines.remeshed_marching_cubes(mask, affine, 2000)
+    mesh = Mesh(torch.from_numpy(vertices), torch.from_numpy(faces))
+    assert abs(len(vertices) - 2000) <= baselines.VERTEX_COUNT_RTOL * 2000
+    assert np.abs(np.linalg.norm(vertices - center_mm, axis=1) - 11.0).max() < 0.35   # half a voxel
+    assert baselines.signed_volume_mm3(vertices, faces) > 0
+    assert float(min_angle_deg(mesh).mean()) > 45.0           # MC alone: about 40 degrees
+
+
+def test_remeshing_rejects_a_vertex_count_below_a_tetrahedron():
+    with pytest.raises(ValueError, match="n_vertices must be at least 4"):
+        baselines.remeshed_marching_cubes(_ball(), np.eye(4), 3)
 
 
 @pytest.mark.parametrize("flip", [1.0, -1.0])

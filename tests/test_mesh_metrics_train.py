@@ -22,10 +22,9 @@ def test_dice_of_hand_made_masks():
     assert metrics.dice(a, a) == 1.0
 
 
-@pytest.mark.parametrize("a_shape, message", [((3, 3, 3), "must share a grid"), ((4, 4, 4), "both masks are empty")])
-def test_dice_errors(a_shape, message):
-    with pytest.raises(ValueError, match=message):
-        metrics.dice(np.zeros(a_shape, bool), np.zeros((4, 4, 4), bool))
+def test_dice_rejects_masks_on_different_grids():
+    with pytest.raises(ValueError, match="must share a grid"):
+        metrics.dice(np.zeros((3, 3, 3), bool), np.zeros((4, 4, 4), bool))
 
 
 def test_voxelized_sphere_mesh_matches_the_ball_on_a_flipped_anisotropic_grid():

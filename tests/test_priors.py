@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 import torch
 
-from wof_teach.priors import (Hierarchy, Mesh, aspect_ratio, cylinder, equilateral_ring_spacing_mm,
-                              icosphere, icosphere_counts, min_angle_deg, n_angles, scaled_jacobian,
-                              spherical_angles_rad, triangle_angles_rad, tube)
+from wof_teach.metrics import aspect_ratio, min_angle_deg, scaled_jacobian, triangle_angles_rad
+from wof_teach.priors import (Hierarchy, Mesh, cylinder, equilateral_ring_spacing_mm, icosphere,
+                              icosphere_counts, n_angles, spherical_angles_rad, tube)
 
 ATOL32 = 1e-6   # float32 geometry
 ATOL64 = 1e-10  # float64 identities

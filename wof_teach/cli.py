@@ -135,6 +135,17 @@ def _start_distributed(torch) -> tuple[int, "torch.device"]:
     return torch.distributed.get_rank(), device
 
 
+def evaluate(args: argparse.Namespace) -> int:
+    """Score predicted masks (and meshes) against reference subjects: a table, or JSON with --json."""
+    import json
+
+    from wof_teach import evaluate as scoring
+
+    results = scoring.evaluate(args.pred, args.ref, convention=args.convention)
+    print(json.dumps(scoring.to_json(results), indent=2) if args.json else scoring.format_table(results))
+    return EXIT_OK
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="wof", description="World of Forms, taught: one-shot "
                                      "surface meshing in coronary CT angiography.")
@@ -160,6 +171,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--save-every", type=int, default=100, help="write the checkpoint every N steps")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(run=pretrain)
+    p = sub.add_parser("evaluate", help="score predicted masks and meshes against reference subjects")
+    p.add_argument("--pred", required=True, help="a wof predict output folder, or a folder of them")
+    p.add_argument("--ref", required=True, help="the reference subject folder, or a folder of "
+                                                "subjects matched to the predictions by name")
+    p.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    p.add_argument("--convention", default="deepmind", choices=["deepmind", "monai"],
+                   help="surface-distance convention (default deepmind: area-weighted surfels)")
+    p.set_defaults(run=evaluate)
     return parser
 
 

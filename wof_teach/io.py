@@ -168,6 +168,23 @@ def load_subject(path: PathLike, *, require: Iterable[str] = ()) -> Subject:
     return Subject(image_hu, affine, masks, landmarks, centerlines, path=root)
 
 
+def load_masks(folder: PathLike, shape: tuple[int, int, int], affine: np.ndarray) -> dict[str, np.ndarray]:
+    """Read a masks/ folder (e.g. of `wof predict` output, which has no image) onto a known grid.
+
+    Args:
+        folder: the folder of <structure>.nii.gz files.
+        shape: (I, J, K) every mask must have.
+        affine: (4, 4) voxel index -> world mm every mask must have (within GRID_ATOL_MM).
+
+    Returns:
+        structure -> (I, J, K) bool, in STRUCTURES order; {} when the folder does not exist.
+
+    Raises:
+        SubjectError: a mask is on another grid, not 0/1, empty, or of an unknown structure.
+    """
+    return _read_masks(Path(folder), tuple(shape), np.asarray(affine, dtype=np.float64))
+
+
 def _parse_require(require: Iterable[str]) -> tuple[set[str], set[str], bool]:
     """Split `require` into (structures, landmarks, centerlines wanted)."""
     if isinstance(require, str):  # require="lumen" means one name, not five letters

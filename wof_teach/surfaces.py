@@ -2,14 +2,15 @@
 
 Chapter "Message passing" (first end-to-end fit). Positions are world mm; voxelisation works in
 the image's voxel index space, reached through the affine, so any rotated, anisotropic or
-flipped grid gives the mask that lies under the mesh.
+flipped grid gives the mask that lies under the mesh. Only numpy: no VTK at import or in use.
 """
 
 from __future__ import annotations
 
 import numpy as np
-import pyvista as pv
 import torch
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 from torch import Tensor
 
 from wof_teach import raycast
@@ -32,21 +33,92 @@ def mesh_from_radii(template: Mesh, origins_mm: Tensor, directions: Tensor, radi
 def voxelize(mesh: Mesh, affine: np.ndarray, shape: tuple[int, int, int]) -> np.ndarray:
     """(I, J, K) bool: the voxel centres inside a closed mesh, on the grid `affine` describes.
 
-    Uses VTK's polygon-to-stencil filter (through pyvista) on the mesh carried into voxel index
-    coordinates.
+    Scanline parity: the mesh is carried into voxel index coordinates, a line along axis 0 is cast
+    through every (j, k) column of voxel centres, and a centre is inside when an odd number of
+    faces cross its line before it. Each crossing is found by an exact, tie-consistent
+    point-in-triangle test in the (j, k) plane (edge functions evaluated once per edge, and the
+    top-left rule for lines through an edge or a vertex), so a line through a shared edge is
+    counted once, never zero or two times: no leaks on closed meshes.
+
+    An open mesh (a tube, a cylinder) is first capped: every loop of boundary edges is closed by a
+    fan of triangles to the loop's centroid.
 
     Args:
-        mesh: closed triangle mesh, world mm.
+        mesh: closed or open (tube) triangle mesh, world mm.
         affine: (4, 4) voxel index -> world mm of the target image.
         shape: (I, J, K) of the target image.
     """
     affine = np.asarray(affine, dtype=np.float64)
-    vertices = mesh.vertices.detach().cpu().double().numpy()
+    if affine.shape != (4, 4) or len(shape) != 3:
+        raise ValueError(f"voxelize needs a (4, 4) affine and an (I, J, K) shape, got "
+                         f"{affine.shape} and {tuple(shape)}")
+    vertices = mesh.vertices.detach().cpu().double().numpy()                           # (V, 3)
     ijk = np.linalg.solve(affine[:3, :3], (vertices - affine[:3, 3]).T).T              # (V, 3) voxel coords
-    faces = mesh.faces.cpu().numpy()
-    cells = np.hstack([np.full((len(faces), 1), 3), faces]).ravel()
-    surface = pv.PolyData(ijk, cells)
-    grid = pv.ImageData(dimensions=tuple(int(n) for n in shape), spacing=(1.0, 1.0, 1.0), origin=(0.0, 0.0, 0.0))
-    stencil = surface.voxelize_binary_mask(reference_volume=grid)
-    values = np.asarray(stencil.point_data[stencil.point_data.keys()[0]])
-    return values.reshape(tuple(shape)[::-1]).transpose(2, 1, 0).astype(bool)        # VTK is x-fastest
+    ijk, faces = _capped(ijk, mesh.faces.cpu().numpy())
+    n_i, n_j, n_k = (int(n) for n in shape)
+    tri, j, k, i_cross = _column_crossings(ijk, faces, n_j, n_k)
+    first_after = np.clip(np.floor(i_cross).astype(np.int64) + 1, 0, n_i)             # (X,)
+    # e.g. a crossing at i = 3.2 toggles voxels 4, 5, ...: voxel i is inside after odd toggles
+    flat = (first_after * n_j + j) * n_k + k                                            # (X,)
+    toggles = np.bincount(flat, minlength=(n_i + 1) * n_j * n_k).reshape(n_i + 1, n_j, n_k)
+    return (np.cumsum(toggles[:n_i], axis=0, dtype=np.int32) % 2).astype(bool)         # (I, J, K)
+
+
+def _capped(points: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Close every boundary loop with a fan to its centroid: (V', 3) points, (F', 3) faces.
+
+    A directed edge a -> b is on the boundary when no face has b -> a; the cap face (b, a, centre)
+    then runs against it, so the cap keeps the mesh's orientation."""
+    directed = faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)                         # (3F, 2) a -> b
+    n = len(points)
+    key = directed[:, 0] * n + directed[:, 1]
+    boundary = directed[~np.isin(directed[:, 1] * n + directed[:, 0], key)]       # (B, 2)
+    if len(boundary) == 0:
+        return points, faces
+    graph = coo_matrix((np.ones(len(boundary)), (boundary[:, 0], boundary[:, 1])), shape=(n, n))
+    _, loop_of = connected_components(graph, directed=False)                       # (V,) component id
+    loops, loop_idx = np.unique(loop_of[boundary[:, 0]], return_inverse=True)      # (L,), (B,)
+    on_loop = np.unique(boundary.ravel())                                          # loop vertices
+    sums = np.zeros((len(loops), 3))
+    np.add.at(sums, np.searchsorted(loops, loop_of[on_loop]), points[on_loop])
+    counts = np.bincount(np.searchsorted(loops, loop_of[on_loop]), minlength=len(loops))
+    centres = sums / counts[:, None]                                               # (L, 3)
+    caps = np.stack([boundary[:, 1], boundary[:, 0], n + loop_idx], axis=1)        # (B, 3)
+    return np.vstack([points, centres]), np.vstack([faces, caps])
+
+
+def _column_crossings(ijk: np.ndarray, faces: np.ndarray, n_j: int, n_k: int):
+    """Where faces cross the lines (j, k) = integers, running along axis 0.
+
+    Returns (X,) arrays: face index, j, k (int64) and the i coordinate of each crossing."""
+    jk = ijk[:, 1:]                                                                # (V, 2)
+    lo = np.clip(np.ceil(jk[faces].min(axis=1)), 0, [n_j, n_k]).astype(np.int64)  # (F, 2)
+    hi = np.clip(np.floor(jk[faces].max(axis=1)), -1, [n_j - 1, n_k - 1]).astype(np.int64)
+    size = np.maximum(hi - lo + 1, 0)                                              # (F, 2) lines per axis
+    per_face = size[:, 0] * size[:, 1]                                             # (F,)
+    tri = np.repeat(np.arange(len(faces)), per_face)                               # (C,) candidates
+    offset = np.arange(len(tri)) - np.repeat(np.cumsum(per_face) - per_face, per_face)
+    j = lo[tri, 0] + offset // size[tri, 1]                                        # (C,)
+    k = lo[tri, 1] + offset % size[tri, 1]                                         # (C,)
+    p = np.stack([j, k], axis=1).astype(np.float64)                                # (C, 2)
+    # Edge e of face f runs faces[f, e] -> faces[f, e + 1]; evaluate it from its lower vertex id
+    # to its higher one, so both faces on an edge compute the same number (then flip the sign).
+    start, end = faces, np.roll(faces, -1, axis=1)                                 # (F, 3) each
+    lower, upper = np.minimum(start, end), np.maximum(start, end)
+    sign = np.where(start == lower, 1.0, -1.0)                                     # (F, 3)
+    a, b = jk[lower[tri]], jk[upper[tri]]                                          # (C, 3, 2) each
+    rel = p[:, None, :] - a                                                        # (C, 3, 2)
+    edge = b - a                                                                   # (C, 3, 2)
+    w = sign[tri] * (edge[..., 0] * rel[..., 1] - edge[..., 1] * rel[..., 0])      # (C, 3)
+    area2 = w.sum(axis=1)                                                          # (C,) twice signed area
+    ccw = np.sign(area2)[:, None]                                                  # (C, 1)
+    d = ccw[..., None] * sign[tri][..., None] * edge                               # (C, 3, 2) edge as run CCW
+    top_left = (d[..., 1] < 0) | ((d[..., 1] == 0) & (d[..., 0] > 0))              # (C, 3)
+    ccw_w = ccw * w
+    inside = np.all((ccw_w > 0) | ((ccw_w == 0) & top_left), axis=1) & (area2 != 0)
+    tri, j, k, w, area2 = tri[inside], j[inside], k[inside], w[inside], area2[inside]
+    # w[:, e] is the edge function of edge e (from corner e to corner e + 1), which vanishes at
+    # both of its corners: it is the barycentric weight of the opposite corner e + 2, times area2.
+    i_corner = ijk[faces[tri], 0]                                                  # (X, 3)
+    i_cross = (w[:, [1, 2, 0]] * i_corner).sum(axis=1) / area2                     # (X,)
+    return tri, j, k, i_cross
