@@ -13,7 +13,7 @@ scored against its reference masks: DSC, ASSD and HD95 (mm) per structure. Besid
 Results go to a JSON file (every subject's scores, the settings, the commit) and a Markdown table
 beside it. Rerun it:
 
-    .venv/bin/python tools/one_shot_folds.py --task pericardium --styles standard lean
+    .venv/bin/python tools/one_shot_folds.py --task pericardium --styles fatty lean
     .venv/bin/python tools/one_shot_folds.py --task lv-myo --models gem-cnn:mae gat:mae gem-cnn:conv --folds 3
     .venv/bin/python tools/one_shot_folds.py --quick      # CI: a few steps on small phantoms
 """
@@ -63,7 +63,7 @@ def phantom_folders(cache: Path, style: str, cohort_seed: int, n: int, spacing_m
         folder = cache / f"heart_{style}_{tag}_{s}"
         if not folder.exists():
             spacing = None if spacing_mm is None else np.full(3, spacing_mm)
-            write_subject(folder, "heart", s, spacing_mm=spacing, **({} if style == "standard" else {"style": style}))
+            write_subject(folder, "heart", s, spacing_mm=spacing, style=style)
         folders.append(folder)
     return folders
 
@@ -162,7 +162,7 @@ def markdown(result: dict) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--task", default="pericardium", choices=["pericardium", "lv-myo"])
-    parser.add_argument("--styles", nargs="+", default=["standard"])
+    parser.add_argument("--styles", nargs="+", default=["fatty", "lean"], help="data_synth phantom styles")
     parser.add_argument("--models", nargs="+", help="graph:encoder, e.g. gem-unet:mae (default: the task's default)")
     parser.add_argument("--folds", type=int, default=5)
     parser.add_argument("--n-test", type=int, default=10)
