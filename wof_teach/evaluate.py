@@ -19,6 +19,10 @@ from wof_teach.metrics import MeshQuality, dice, mesh_quality, surface_distances
 
 MESHES_DIR = "meshes"
 MESH_SUFFIX = ".vtp"
+# The mesh scored beside a structure's mask: its own, or the surface `wof predict` writes for it
+# (the LV task meshes the endocardium, the cavity's boundary, and the epicardium, the myocardium's
+# outer boundary).
+MESH_OF = {"lv_cavity": "lv_endocardium", "lv_myocardium": "lv_epicardium"}
 MISSING = "missing from the prediction"
 SCORE_FIELDS = ("dice", "assd_mm", "hd95_mm")
 
@@ -101,6 +105,8 @@ def evaluate_subject(pred: Path | str, ref: Path | str, *, convention: str = "de
         distances = surface_distances(predicted[structure], reference, subject.affine,
                                       convention=convention)
         mesh_path = pred / MESHES_DIR / f"{structure}{MESH_SUFFIX}"
+        if not mesh_path.is_file() and structure in MESH_OF:
+            mesh_path = pred / MESHES_DIR / f"{MESH_OF[structure]}{MESH_SUFFIX}"
         quality = mesh_quality(read_mesh(mesh_path)) if mesh_path.is_file() else None
         rows.append(StructureScore(structure, dice(predicted[structure], reference),
                                    distances.assd_mm, distances.hd95_mm, quality))
@@ -108,11 +114,17 @@ def evaluate_subject(pred: Path | str, ref: Path | str, *, convention: str = "de
 
 
 def read_mesh(path: Path | str):
-    """A .vtp triangle mesh as a priors.Mesh in world mm (needs pyvista, the book's extra)."""
+    """A .vtp triangle mesh as a priors.Mesh in world mm: the ASCII files `wof predict` writes
+    are read directly; other .vtp files need pyvista (the book's extra)."""
     import torch
 
     from wof_teach.priors import Mesh
+    from wof_teach.surfaces import read_mesh as read_ascii_vtp
 
+    try:
+        return read_ascii_vtp(path)
+    except ValueError:
+        pass                      # binary or appended VTK XML: let VTK read it
     try:
         import pyvista as pv
     except ImportError as err:
