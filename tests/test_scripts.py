@@ -1,0 +1,37 @@
+"""The experiment scripts and benchmarks run end to end in a tiny setting, so they cannot rot."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+ENV = {**os.environ, "OMP_NUM_THREADS": "1"}
+
+
+def run(args: list[str], cwd: Path = ROOT) -> str:
+    done = subprocess.run([sys.executable, *args], cwd=cwd, env=ENV, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+    return done.stdout
+
+
+def test_one_shot_folds_quick_writes_its_table(tmp_path):
+    out = tmp_path / "folds.json"
+    run(["tools/one_shot_folds.py", "--quick", "--task", "lv-myo", "--styles", "fatty", "lean",
+         "--threads", "1", "--cache", str(tmp_path / "cache"), "--out", str(out)])
+    result = json.loads(out.read_text())
+    assert result["commit"] and result["settings"]["steps"] == 2
+    fold = result["styles"]["lean"]["gem-cnn:mae"][0]
+    assert set(fold["test"][0]) == {"lv_cavity", "lv_myocardium"}
+    assert set(fold["trivial"][0]["lv_cavity"]) == {"dsc", "assd_mm", "hd95_mm"}
+    table = out.with_suffix(".md").read_text()
+    assert "trivial ball" in table and "own training scan" in table
+
+
+def test_bench_oneshot_prints_both_networks():
+    out = run(["bench/bench_oneshot.py", "--fit-steps", "1", "--repeat", "1", "--level", "1", "--threads", "1"],
+              cwd=ROOT / "bench")
+    assert "gem-unet+mae" in out and "gat+conv" in out and "goal 2" in out
