@@ -2,9 +2,11 @@
 
 Chapter "Synthetic CCTA". Each folder follows DESIGN.md (image, masks, landmarks, centerlines)
 and adds `truth/phantom.json`: the phantom's anatomy and the scan's pose, enough for
-`load_truth` to rebuild every implicit shape exactly.
+`load_truth` to rebuild every implicit shape exactly. `style` picks the generator
+(data_synth.styles: "fatty", the default, or "lean"); the default's records carry no style key,
+so its files are byte for byte what they were before styles existed.
 
-    python -m data_synth cohort --kind heart --n 5 --seed 0 --out data/heart
+    python -m data_synth cohort --kind heart --n 5 --seed 0 --out data/heart [--style lean]
 """
 
 from __future__ import annotations
@@ -16,9 +18,12 @@ from typing import Iterator
 
 import numpy as np
 
-from data_synth import render
+from data_synth import styles
+from data_synth.lean_phantom import LeanPhantom
+from data_synth.lean_render import LeanScanParams
 from data_synth.phantom import Phantom, to_plain
 from data_synth.render import ScanParams
+from data_synth.styles import DEFAULT_STYLE
 from wof_teach import io
 
 TRUTH_FILE = "truth/phantom.json"
@@ -31,20 +36,25 @@ def subject_seeds(seed: int, n: int) -> list[int]:
     return [int(c.generate_state(1, dtype=np.uint64)[0] >> np.uint64(1)) for c in children]
 
 
-def make_subject(kind: str, seed: int, spacing_mm: np.ndarray | None = None) -> tuple[io.Subject, dict]:
-    """One subject of `kind` from `seed`: the subject and its truth record (JSON-ready)."""
+def make_subject(kind: str, seed: int, spacing_mm: np.ndarray | None = None, *,
+                 style: str = DEFAULT_STYLE) -> tuple[io.Subject, dict]:
+    """One subject of `kind` from `seed` in `style`: the subject and its truth record (JSON-ready)."""
     if kind not in KINDS:
         raise ValueError(f"kind {kind!r}: expected one of {KINDS}")
-    phantom = Phantom.draw(seed)
-    rng = np.random.default_rng([seed, KINDS.index(kind)])     # the scan's own stream
-    make = render.heart_subject if kind == "heart" else render.coronary_subject
-    subject, scan = make(phantom, rng, spacing_mm)
-    return subject, truth_record(kind, seed, phantom, scan)
+    styles.check_kind(style, kind)
+    phantom = styles.draw_phantom(style, seed)
+    subject, scan = styles.make_scan(style, kind, KINDS.index(kind), phantom, seed, spacing_mm)
+    return subject, truth_record(kind, seed, phantom, scan, style=style)
 
 
-def truth_record(kind: str, seed: int, phantom: Phantom, scan: ScanParams) -> dict:
-    """What truth/phantom.json holds: enough to rebuild the phantom and the scan exactly."""
-    return {"kind": kind, "seed": seed, "phantom": phantom.to_dict(), "scan": to_plain(asdict(scan))}
+def truth_record(kind: str, seed: int, phantom: Phantom | LeanPhantom, scan: ScanParams | LeanScanParams, *,
+                 style: str = DEFAULT_STYLE) -> dict:
+    """What truth/phantom.json holds: enough to rebuild the phantom and the scan exactly.
+
+    The default style's record has no "style" key (its bytes predate styles); others name theirs.
+    """
+    record = {"kind": kind, "seed": seed, "phantom": phantom.to_dict(), "scan": to_plain(asdict(scan))}
+    return record if style == DEFAULT_STYLE else {"kind": kind, "style": style, **record}
 
 
 def truth_json(record: dict) -> str:
@@ -53,22 +63,24 @@ def truth_json(record: dict) -> str:
 
 
 def write_subject(out: Path, kind: str, seed: int, spacing_mm: np.ndarray | None = None,
-                  overwrite: bool = False) -> Path:
-    """Make one subject and write it to `out` (all or nothing)."""
-    subject, truth = make_subject(kind, seed, spacing_mm)
+                  overwrite: bool = False, *, style: str = DEFAULT_STYLE) -> Path:
+    """Make one subject of `style` and write it to `out` (all or nothing)."""
+    subject, truth = make_subject(kind, seed, spacing_mm, style=style)
     return io.save_subject(subject, out, overwrite=overwrite, extra_files={TRUTH_FILE: truth_json(truth)})
 
 
-def write_cohort(out: Path, kind: str, n: int, seed: int, overwrite: bool = False) -> Iterator[Path]:
+def write_cohort(out: Path, kind: str, n: int, seed: int, overwrite: bool = False, *,
+                 style: str = DEFAULT_STYLE) -> Iterator[Path]:
     """Write n subjects as out/<kind>_000, out/<kind>_001, ...; yields each folder when written."""
     if n < 1:
         raise ValueError(f"--n {n}: need at least one subject")
+    styles.check_kind(style, kind)                 # before the first folder, not after it
     for i, s in enumerate(subject_seeds(seed, n)):
-        yield write_subject(Path(out) / f"{kind}_{i:03d}", kind, s, overwrite=overwrite)
+        yield write_subject(Path(out) / f"{kind}_{i:03d}", kind, s, overwrite=overwrite, style=style)
 
 
-def load_truth(subject_dir: Path) -> tuple[Phantom, ScanParams]:
-    """The exact phantom and scan behind a data_synth subject folder."""
+def load_truth(subject_dir: Path) -> tuple[Phantom | LeanPhantom, ScanParams | LeanScanParams]:
+    """The exact phantom and scan behind a data_synth subject folder, of either style."""
     path = Path(subject_dir) / TRUTH_FILE
     try:
         record = json.loads(path.read_text())
@@ -76,8 +88,8 @@ def load_truth(subject_dir: Path) -> tuple[Phantom, ScanParams]:
         raise io.SubjectError(f"{path}: missing; only data_synth subjects carry exact truth") from None
     except json.JSONDecodeError as err:
         raise io.SubjectError(f"{path}: not valid JSON (line {err.lineno}, column {err.colno})") from None
-    scan = record["scan"]
-    return Phantom.from_dict(record["phantom"]), ScanParams(
-        kind=scan["kind"], spacing_mm=np.array(scan["spacing_mm"]), rotation=np.array(scan["rotation"]),
-        flips=np.array(scan["flips"]), fwhm_mm=scan["fwhm_mm"], noise_hu=scan["noise_hu"],
-        noise_correlation_mm=scan["noise_correlation_mm"], vessel=scan["vessel"])
+    try:
+        style = styles.check_style(record.get("style", DEFAULT_STYLE))
+    except ValueError as err:
+        raise io.SubjectError(f"{path}: {err}") from None
+    return styles.phantom_from_dict(record["phantom"]), styles.scan_from_dict(style, record["scan"])

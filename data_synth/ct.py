@@ -131,8 +131,10 @@ def paint(grid: Grid, layers: list[Layer], background_hu: float,
     return volume, masks
 
 
-def blur(volume_hu: np.ndarray, spacing_mm: np.ndarray, fwhm_mm: float) -> np.ndarray:
-    """Isotropic Gaussian point-spread function of `fwhm_mm`, applied in voxel units per axis."""
+def blur(volume_hu: np.ndarray, spacing_mm: np.ndarray, fwhm_mm: float | np.ndarray) -> np.ndarray:
+    """Gaussian point-spread function of `fwhm_mm`, applied in voxel units per axis.
+
+    `fwhm_mm` is one number (isotropic) or (3,) per voxel axis (e.g. a wider slice profile)."""
     sigma_vox = fwhm_mm / FWHM_PER_SIGMA / np.asarray(spacing_mm)
     return ndimage.gaussian_filter(volume_hu, sigma=sigma_vox, mode="nearest")
 
@@ -143,6 +145,23 @@ def correlated_noise(shape: tuple[int, int, int], spacing_mm: np.ndarray, std_hu
     white = rng.standard_normal(shape, dtype=np.float32)
     smooth = ndimage.gaussian_filter(white, sigma=correlation_mm / np.asarray(spacing_mm), mode="wrap")
     return smooth * np.float32(std_hu / max(float(smooth.std()), 1e-12))
+
+
+def bandpass_noise(shape: tuple[int, int, int], spacing_mm: np.ndarray, std_hu: float, fine_mm: float,
+                   coarse_mm: float, rng: np.random.Generator) -> np.ndarray:
+    """Gaussian noise with a band-pass texture, as filtered back-projection leaves it.
+
+    White noise smoothed over `fine_mm` minus the same smoothed over `coarse_mm` (Gaussian
+    sigmas): the noise power spectrum vanishes at zero frequency and peaks in between, so the
+    grain is blotchy at about the fine scale with no slow drifts. Scaled to `std_hu`.
+    """
+    if not 0.0 < fine_mm < coarse_mm:
+        raise ValueError(f"need 0 < fine_mm < coarse_mm, got {fine_mm} and {coarse_mm}")
+    white = rng.standard_normal(shape, dtype=np.float32)
+    spacing = np.asarray(spacing_mm)
+    band = ndimage.gaussian_filter(white, sigma=fine_mm / spacing, mode="wrap")
+    band -= ndimage.gaussian_filter(white, sigma=coarse_mm / spacing, mode="wrap")
+    return band * np.float32(std_hu / max(float(band.std()), 1e-12))
 
 
 def to_hu_int16(volume_hu: np.ndarray) -> np.ndarray:

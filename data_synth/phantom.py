@@ -160,6 +160,9 @@ class Phantom:
 
     @staticmethod
     def from_dict(d: dict) -> "Phantom":
+        if d.get("style", "fatty") != "fatty":
+            raise ValueError(f"phantom style {d['style']!r}: Phantom reads the fatty style only; "
+                             f"use data_synth.styles.phantom_from_dict (or cohort.load_truth)")
         if d.get("format") != FORMAT_VERSION:
             raise ValueError(f"phantom format {d.get('format')!r}, this data_synth reads {FORMAT_VERSION}")
         return Phantom(
