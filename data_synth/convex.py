@@ -4,8 +4,8 @@ Chapter "Synthetic CCTA". World mm. Both shapes are convex, so every ray from an
 leaves them exactly once: a landmark a few mm off centre still sees a star-shaped structure.
 Like data_synth.shapes, `sdf` maps (N, 3) points to (N,) mm, negative inside, with the exact
 surface as its zero set and the distance approximated near it (partial volume needs no more).
-Arithmetic is element-wise (no BLAS products), so a point gets the same value whatever batch it
-is evaluated in: masks painted box by box equal the inside test on the whole grid bit for bit.
+A point's value may differ in the last bit between batches of different sizes (BLAS products),
+as data_synth.shapes.Ellipsoid's may: far below any voxel, radius or mask.
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-CHUNK_POINTS = 4096               # points per block of the (N, F) plane distances (fits in cache)
+CHUNK_POINTS = 8192               # points per block of the (N, F) plane distances (fits in cache)
 EXACT_BAND_MM = 12.0              # SmoothPolytope: exact log-sum-exp this close to the surface
 MIN_GRADIENT = 1e-3               # floor of |grad f| in the first-order distance estimate, 1/mm
 MAX_PROFILE_SLOPE = 4.0           # |phi'| cap near the tip (per tip length), where the profile turns vertical
@@ -22,10 +22,9 @@ BISECTIONS = 60
 
 
 def _project(points_mm: np.ndarray, origin_mm: np.ndarray, axes: np.ndarray) -> tuple[np.ndarray, ...]:
-    """Coordinates of (N, 3) points along each column of `axes` (3, M), element-wise: M arrays (N,)."""
-    rel = points_mm - origin_mm                                                        # (N, 3)
-    return tuple(rel[:, 0] * axes[0, m] + rel[:, 1] * axes[1, m] + rel[:, 2] * axes[2, m]
-                 for m in range(axes.shape[1]))
+    """Coordinates of (N, 3) points along each column of `axes` (3, M): M arrays (N,)."""
+    local = (points_mm - origin_mm) @ axes                                             # (N, M)
+    return tuple(np.ascontiguousarray(local[:, m]) for m in range(axes.shape[1]))
 
 
 @dataclass(frozen=True)
@@ -58,8 +57,7 @@ class SmoothPolytope:
         inner_mm = -EXACT_BAND_MM - self.rounding_mm * np.log(len(self.normals))
         for start in range(0, len(points_mm), CHUNK_POINTS):
             rel = points_mm[start:start + CHUNK_POINTS] - self.center_mm                 # (n, 3)
-            # n point, f plane, k coordinate; einsum's own loop (no BLAS): batch-independent
-            d = np.einsum("nk,fk->nf", rel, scaled_normals)                            # (n, F) in rounding units
+            d = rel @ scaled_normals.T                                                 # (n, F) in rounding units
             d -= scaled_offsets
             top = d.max(axis=1)                                                        # (n,)
             value = top * self.rounding_mm
@@ -108,13 +106,23 @@ class TaperedBody:
         base_phi = np.sqrt(1.0 - v**2)
         base_slope = v / np.maximum(base_phi, MIN_GRADIENT) / half
         u = np.clip((s - s_w) / (self.length_mm - s_w), 0.0, 1.0)
-        tip_phi = np.clip(1.0 - u**m, 0.0, 1.0) ** (1.0 / m)
-        tip_slope = -(u ** (m - 1.0)) * np.maximum(tip_phi, MIN_GRADIENT) ** (1.0 - m) / (self.length_mm - s_w)
+        u_m = u**m
+        rest = np.maximum(1.0 - u_m, 0.0)                                   # phi^m
+        tip_phi = rest ** (1.0 / m)
+        # dphi/du = -u^(m-1) phi^(1-m) = -(u^m / u) (phi / phi^m)
+        tip_slope = -(u_m / np.maximum(u, MIN_GRADIENT)) * (tip_phi / np.maximum(rest, MIN_GRADIENT**m)) \
+            / (self.length_mm - s_w)
         on_base = s < s_w
         return np.where(on_base, base_phi, tip_phi), np.where(on_base, base_slope, tip_slope)
 
     def sdf(self, points_mm: np.ndarray) -> np.ndarray:
         points_mm = np.asarray(points_mm, dtype=np.float64)
+        out = np.empty(len(points_mm))
+        for start in range(0, len(points_mm), CHUNK_POINTS):     # cache-sized blocks: many temporaries
+            out[start:start + CHUNK_POINTS] = self._sdf_block(points_mm[start:start + CHUNK_POINTS])
+        return out
+
+    def _sdf_block(self, points_mm: np.ndarray) -> np.ndarray:
         s, q1, q2 = _project(points_mm, self.base_mm, self.frame)
         phi, slope = self.profile(s)
         a1, a2 = self.semi_axes_mm
@@ -164,6 +172,13 @@ class EllipticCylinder:
     semi_axes_mm: np.ndarray   # (2,) x, y
 
     def sdf(self, points_mm: np.ndarray) -> np.ndarray:
+        points_mm = np.asarray(points_mm, dtype=np.float64)
+        out = np.empty(len(points_mm))
+        for start in range(0, len(points_mm), CHUNK_POINTS):
+            out[start:start + CHUNK_POINTS] = self._sdf_block(points_mm[start:start + CHUNK_POINTS])
+        return out
+
+    def _sdf_block(self, points_mm: np.ndarray) -> np.ndarray:
         ax, ay = self.semi_axes_mm
         x, y = (points_mm[:, 0] - self.center_mm[0]) / ax, (points_mm[:, 1] - self.center_mm[1]) / ay
         k0 = np.sqrt(x**2 + y**2)

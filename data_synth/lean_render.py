@@ -2,7 +2,7 @@
 
 Chapter "Synthetic CCTA". World mm, RAS+. Where data_synth.render scans at about 0.9 mm with a
 12 mm margin, tilts the grid a little and keeps the axis order, this style reconstructs thin
-in-plane voxels and thick slices (0.5-0.7 x 0.5-0.7 x 0.9-1.5 mm before the voxel budget),
+in-plane voxels and thick slices (0.5-0.7 mm in-plane, slices 1.6-2.2 times that, before the voxel budget),
 tilts the grid 10-45 degrees about a random axis, permutes and flips the voxel axes, and places
 the heart off-centre with 6-30 mm margins drawn per side. The point-spread function is wider
 across slices than in-plane, the noise has a band-pass (filtered back-projection) texture, and
