@@ -187,7 +187,7 @@ class LeanPhantom:
                            _build(LeanThorax, d["thorax"]), LeanTissues(**d["tissues"]))
 
 
-def _random_rotation(rng: np.random.Generator) -> np.ndarray:
+def random_rotation(rng: np.random.Generator) -> np.ndarray:
     """A uniformly random (3, 3) rotation (a normalised Gaussian quaternion)."""
     w, x, y, z = (q := rng.normal(size=4)) / np.linalg.norm(q)
     return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
@@ -197,12 +197,12 @@ def _random_rotation(rng: np.random.Generator) -> np.ndarray:
 
 def _draw_sac(solids: tuple[shapes.Shape, ...], center_mm: np.ndarray, rng: np.random.Generator) -> LeanSac:
     """Plane normals in a random orientation, a fat layer that varies smoothly over them."""
-    normals = lean_heart.sphere_directions(lean_heart.SAC_PLANES, _random_rotation(rng))   # (F, 3)
+    normals = lean_heart.sphere_directions(lean_heart.SAC_PLANES, random_rotation(rng))   # (F, 3)
     down = np.array([0.0, rng.uniform(0.1, 0.3), -1.0]) + rng.normal(0.0, 0.08, 3)     # inferior, tilted forward
     normals = np.concatenate([normals, (down / np.linalg.norm(down))[None]])           # (F + 1, 3)
     # Fat: a sum of von Mises bumps over the sphere (grooves and the AV ring hold more).
     bump_mm = rng.uniform(1.0, 4.0)
-    centers = lean_heart.sphere_directions(6, _random_rotation(rng))[: int(rng.integers(3, 7))]
+    centers = lean_heart.sphere_directions(6, random_rotation(rng))[: int(rng.integers(3, 7))]
     heights = rng.uniform(0.0, bump_mm, len(centers))
     width = rng.uniform(0.35, 0.6)
     fat_mm = (heights * np.exp((normals @ centers.T - 1.0) / width**2)).sum(axis=1)    # (F + 1,)

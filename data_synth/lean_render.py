@@ -17,7 +17,7 @@ import numpy as np
 
 from data_synth import ct, shapes
 from data_synth.convex import EllipticCylinder
-from data_synth.lean_phantom import LeanPhantom, _random_rotation
+from data_synth.lean_phantom import LeanPhantom, random_rotation
 from data_synth.phantom import AIR_HU
 from data_synth.shapes import Capsule, Difference, Ellipsoid, HalfSpace, Intersection, Offset
 from wof_teach import io
@@ -199,7 +199,7 @@ def draw_landmarks(ph: LeanPhantom, rng: np.random.Generator) -> dict[str, np.nd
     """The sac and LV centres, each moved 1-5 mm (uniform) in a uniformly random direction."""
     out = {}
     for name, truth in (("pericardium_center", ph.sac_center_mm), ("lv_center", ph.heart.lv_center_mm)):
-        direction = _random_rotation(rng)[:, 0]
+        direction = random_rotation(rng)[:, 0]
         out[name] = truth + rng.uniform(*LANDMARK_OFFSET_MM) * direction
     return out
 
