@@ -1,31 +1,37 @@
-"""wof_teach.nn.gem and gem_geometry: gauges and transport, the kernel basis, gauge and rotation
-equivariance, the regular nonlinearity, orientation sensitivity, and the paper's GEM-CNN size."""
+"""wof_teach.nn.gem, gem_geometry and gem_reference: gauges and transport, the kernel basis, the
+fast convolution against the per-edge reference, gauge and rotation equivariance, the regular
+nonlinearity, orientation sensitivity, geometry kept on the template, and the GEM-CNN's size."""
 
 from __future__ import annotations
 
 import dataclasses
-import functools
+import importlib
 import math
 
 import pytest
 import torch
 from torch import Tensor
 
-from wof_teach.nn.gem import GEMCNN, GEMConv, GEMLinear, GEMResBlock, RegularNonlinearity
+from conftest import ATOL64, assert_close32, assert_close64
+from wof_teach.nn.gem import GEM_N_SAMPLES, GEMCNN, GEMConv, GEMLinear, GEMResBlock, RegularNonlinearity
 from wof_teach.nn.gem_kernel import kernel_basis, n_components, rotate_features, self_interaction_basis
-from wof_teach.nn.gem_geometry import (GemGeometry, change_gauges, compute_gem_geometry, gem_geometry,
-                                       ring_weights)
+from wof_teach.nn.gem_geometry import (GemGeometry, anticlockwise_next, change_gauges,
+                                       compute_gem_geometry, gem_geometry, reference_neighbours,
+                                       ring_weights, with_turned_gauges)
+from wof_teach.nn.gem_reference import gem_conv_reference
 from wof_teach.nn.gat import GAT
-from wof_teach.priors import Mesh, icosphere
+from wof_teach.priors import Mesh, cylinder, icosphere, tube
 
-ATOL32 = 1e-6   # float32 geometry
-ATOL64 = 1e-10  # float64 equivariance
-assert_close32 = functools.partial(torch.testing.assert_close, atol=ATOL32, rtol=0)
-assert_close64 = functools.partial(torch.testing.assert_close, atol=ATOL64, rtol=0)
+gem_geometry_module = importlib.import_module("wof_teach.nn.gem_geometry")
+gem_module = importlib.import_module("wof_teach.nn.gem")
 PAPER_GEM_CNN_PARAMS = 86_200   # appendix A.3
+GEM_CNN_PARAMS = 84_625         # ours for 64 -> 1 (GEMCNN's docstring says why it differs)
 RAY_EMBEDDING = 64              # the ray encoder's output per vertex (appendix A.1: last block 64)
 ORDER_PAIRS = [(0, 0), (0, 2), (2, 0), (1, 1), (2, 2), (1, 3)]
 N_ROTATIONS = 8                 # random rotations (each with fresh random networks) to average
+GAUGE_SEEDS = 5                 # relabel + rotation trials (performance-facts.md)
+GAUGE_ERROR_BOUND = 2.6e-2      # twice the reference gem_cnn's 1.3e-2 (issue 14)
+TRAINING_STEPS = 20             # steps of the geometry-count loop
 
 
 # ------------------------------------------------------------------------------- helpers
@@ -49,8 +55,36 @@ def _bumpy_sphere(level: int = 2) -> Mesh:
     return Mesh(v, sphere.faces)
 
 
-def _change_gauges(geometry: GemGeometry, g_rad: Tensor) -> GemGeometry:
-    return change_gauges(geometry, g_rad)
+def _geometry_in_gauges(mesh: Mesh, geometry: GemGeometry, gauge_x: Tensor) -> GemGeometry:
+    """`geometry` recomputed from the vertices with the x-axes gauge_x (V, 3), independently of
+    `change_gauges`: the log map read off in the new frame, the transport by an explicit rotation
+    about n_q x n_p (Rodrigues with the axis and the angle)."""
+    src, dst = mesh.edge_index
+    normals = geometry.normals
+    gauge_y = torch.linalg.cross(normals, gauge_x, dim=1)
+    d = mesh.vertices[src] - mesh.vertices[dst]                             # (E, 3)
+    theta = torch.atan2((d * gauge_y[dst]).sum(1), (d * gauge_x[dst]).sum(1))
+    rotations = []
+    for n_q, n_p in zip(normals[src], normals[dst]):
+        axis = torch.linalg.cross(n_q, n_p, dim=0)
+        angle = math.atan2(float(axis.norm()), float(n_q @ n_p))
+        rotations.append(torch.eye(3, dtype=d.dtype) if float(axis.norm()) < 1e-15
+                         else _axis_rotation(axis, angle))
+    x_moved = (torch.stack(rotations) @ gauge_x[src][:, :, None])[:, :, 0]   # (E, 3)
+    transport = torch.atan2((x_moved * gauge_y[dst]).sum(1), (x_moved * gauge_x[dst]).sum(1))
+    return GemGeometry(edge_index=geometry.edge_index, theta_rad=theta,
+                       edge_length=geometry.edge_length, transport_rad=transport,
+                       ring_w=geometry.ring_w, normals=normals, gauge_x=gauge_x)
+
+
+def _turned_axes(geometry: GemGeometry, g_rad: Tensor) -> Tensor:
+    """(V, 3) each gauge's x-axis turned by g_rad about its normal (anticlockwise from outside)."""
+    return torch.cos(g_rad)[:, None] * geometry.gauge_x + torch.sin(g_rad)[:, None] * geometry.gauge_y
+
+
+def _wrap(angle_rad: Tensor) -> Tensor:
+    """Angles folded into [-pi, pi)."""
+    return torch.remainder(angle_rad + math.pi, 2 * math.pi) - math.pi
 
 
 def _random_gauges(n: int) -> Tensor:
@@ -136,7 +170,7 @@ def test_flat_hexagon_log_map_by_hand():
     difference = geometry.theta_rad[into_centre] - (world_rad - ref_rad)
     assert_close64(torch.remainder(difference + math.pi, 2 * math.pi) - math.pi,   # mod 2 pi
                    torch.zeros(6, dtype=torch.float64))
-    assert_close64(geometry.r[into_centre], torch.ones(6, dtype=torch.float64))
+    assert_close64(geometry.edge_length[into_centre], torch.ones(6, dtype=torch.float64))
     assert_close64(geometry.ring_w[into_centre], torch.tensor([[0.0, 1.0]] * 6, dtype=torch.float64))
 
 
@@ -179,6 +213,38 @@ def test_gem_geometry_is_computed_once_per_mesh():
     assert gem_geometry(icosphere(1)) is not gem_geometry(mesh)
 
 
+def test_gem_geometry_is_kept_on_the_mesh():
+    mesh = icosphere(1)
+    geometry = gem_geometry(mesh)
+    assert mesh.derived(("gem_geometry", 2), lambda _: None) is geometry
+    assert gem_geometry(dataclasses.replace(mesh)) is not geometry     # a new Mesh starts empty
+
+
+def test_a_training_loop_on_one_template_computes_the_geometry_once(monkeypatch):
+    calls = {"geometry": 0, "operators": 0}
+
+    def counted(name, fn):
+        def wrapper(*args, **kwargs):
+            calls[name] += 1
+            return fn(*args, **kwargs)
+        return wrapper
+
+    monkeypatch.setattr(gem_geometry_module, "compute_gem_geometry",
+                        counted("geometry", gem_geometry_module.compute_gem_geometry))
+    monkeypatch.setattr(gem_module, "slot_turns", counted("operators", gem_module.slot_turns))
+    template = icosphere(4)
+    model = GEMCNN(4, 1, width=4)
+    optimizer = torch.optim.SGD(model.parameters(), lr=1e-3)
+    for _ in range(TRAINING_STEPS):
+        x = torch.randn(template.n_vertices, 4)                        # new rays every step
+        loss = model(x, template).square().mean()
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    assert calls["geometry"] == 1
+    assert calls["operators"] == 3                                     # order pairs 0-2, 2-2, 2-0
+
+
 def test_gem_geometry_needs_a_mesh():
     with pytest.raises(ValueError, match="mesh must be a wof_teach.priors.Mesh, got Tensor"):
         gem_geometry(torch.zeros(3, 3))
@@ -192,6 +258,61 @@ def test_in_edges_lists_each_vertex_in_edges():
     for p in range(7):
         listed = table[p][table[p] < n_edges]
         assert torch.equal(listed, (geometry.edge_index[1] == p).nonzero()[:, 0])
+
+
+def test_next_neighbour_anticlockwise_on_the_flat_hexagon():
+    mesh = _flat_hexagon()
+    following = anticlockwise_next(mesh)
+    src, dst = mesh.edge_index
+    into_centre = (dst == 0).nonzero()[:, 0]
+    # Neighbour k sits at 60 k degrees, anticlockwise seen from +z: after k comes k + 1.
+    assert torch.equal(src[following[into_centre]], 1 + src[into_centre] % 6)
+    # On the rim, vertex 1's neighbours anticlockwise are 2, 0, 6 (the fan opens towards +x):
+    # after 2 comes the centre, after the centre 6, and 6 is the last.
+    into_1 = {int(src[e]): int(following[e]) for e in (dst == 1).nonzero()[:, 0]}
+    assert src[into_1[2]] == 0 and src[into_1[0]] == 6 and into_1[6] == src.shape[0]
+
+
+def test_reference_neighbour_is_across_the_longest_edge():
+    mesh = _flat_hexagon()
+    vertices = mesh.vertices.clone()
+    vertices[4] *= 1.5                                                 # neighbour 4: the far one
+    assert int(reference_neighbours(Mesh(vertices, mesh.faces))[0]) == 4
+
+
+def test_reference_neighbour_breaks_a_mirror_tie_by_orientation():
+    # Neighbours 1 and 3 equally far (a mirror image in the line through 2 and 5): the one whose
+    # next neighbour anticlockwise is further wins, which a mirror would swap.
+    mesh = _flat_hexagon()
+    vertices = mesh.vertices.clone()
+    vertices[[1, 3]] *= 1.5
+    vertices[4] *= 1.2                                                  # after 3 comes 4
+    assert int(reference_neighbours(Mesh(vertices, mesh.faces))[0]) == 3
+
+
+def test_gauges_follow_a_relabelled_and_rotated_icosphere():
+    mesh = icosphere(3, dtype=torch.float64)
+    perm, rotation = torch.randperm(mesh.n_vertices), _random_rotation()
+    relabelled = mesh.permute(perm)
+    moved = Mesh(relabelled.vertices @ rotation.T, relabelled.faces)
+    carried = gem_geometry(mesh).gauge_x[perm] @ rotation.T          # the old gauges, moved along
+    changed = (gem_geometry(moved).gauge_x - carried).norm(dim=1) > 1e-6
+    # Only where the neighbourhood's symmetry leaves no intrinsic choice (12 five-fold, 30 two-fold
+    # vertices) may the gauge change; a fixed world direction changed about 95 % of them.
+    assert int(changed.sum()) <= 42
+
+
+def test_change_gauges_matches_the_geometry_recomputed_in_the_turned_gauges():
+    mesh = _bumpy_sphere()
+    geometry = compute_gem_geometry(mesh)
+    g = _random_gauges(geometry.n_vertices)
+    turned, recomputed = change_gauges(geometry, g), _geometry_in_gauges(mesh, geometry,
+                                                                         _turned_axes(geometry, g))
+    assert_close64(turned.gauge_x, recomputed.gauge_x)
+    assert_close64(_wrap(turned.theta_rad - recomputed.theta_rad),
+                   torch.zeros(len(turned.theta_rad), dtype=torch.float64))
+    assert_close64(_wrap(turned.transport_rad - recomputed.transport_rad),
+                   torch.zeros(len(turned.transport_rad), dtype=torch.float64))
 
 
 def test_vertex_without_edges_is_an_error():
@@ -279,39 +400,60 @@ def test_linear_bias_moves_only_rho0():
 # ------------------------------------------------------------------------- convolution
 
 
-def test_conv_matches_the_per_edge_formula():
-    mesh = _bumpy_sphere(1)
-    geometry = compute_gem_geometry(mesh, n_rings=2)
-    conv = GEMConv(3, 2, 1, 2, n_rings=2).double()
-    x = torch.randn(mesh.n_vertices, 3, 3, dtype=torch.float64)
-    # y_p = mean_q sum_{r,b} ring_w W[r, b] K_b(theta) rho(g) x_q + self-interaction, edge by edge.
-    src, dst = geometry.edge_index
-    x_moved = rotate_features(x[src], geometry.transport_rad)                    # (E, C, m)
-    k = kernel_basis(geometry.theta_rad, 1, 2)                                   # (E, B, k, m)
-    # e edge, r ring, b basis element, o/c out/in channel, k/m out/in component
-    msg = torch.einsum("er,rboc,ebkm,ecm->eok", geometry.ring_w, conv.weight, k, x_moved)
-    degree = torch.bincount(dst, minlength=mesh.n_vertices).double()[:, None, None]
-    expected = torch.zeros(mesh.n_vertices, 2, 5, dtype=torch.float64).index_add_(0, dst, msg)
-    expected = expected / degree + conv.self_interaction(x)
-    assert_close64(conv(x, geometry), expected)
+def _line_mm(n: int = 200, length_mm: float = 30.0) -> Tensor:
+    """(n, 3) float64 a gently bent centerline, mm."""
+    t = torch.linspace(0, 1, n, dtype=torch.float64)
+    return torch.stack([6 * torch.sin(2 * t), 3 * t, length_mm * t], dim=1)
+
+
+REFERENCE_MESHES = {"icosphere": lambda: icosphere(2, dtype=torch.float64),
+                    "cylinder": lambda: cylinder(2, dtype=torch.float64),
+                    "tube": lambda: tube(_line_mm(), 2, radius_mm=2.0)}
+
+
+@pytest.mark.parametrize("mesh_name", sorted(REFERENCE_MESHES))
+@pytest.mark.parametrize("in_order, out_order", ORDER_PAIRS)
+def test_fast_conv_equals_the_per_edge_reference(mesh_name, in_order, out_order):
+    mesh = REFERENCE_MESHES[mesh_name]()
+    geometry = gem_geometry(mesh)
+    conv = GEMConv(3, 2, in_order, out_order).double()
+    with torch.no_grad():                                        # every weight matters
+        conv.self_interaction.bias.normal_()
+    x = torch.randn(mesh.n_vertices, 3, n_components(in_order), dtype=torch.float64)
+    assert_close64(conv(x, geometry), gem_conv_reference(conv, x, geometry))
+
+
+def test_reference_conv_is_gauge_equivariant():
+    mesh = _bumpy_sphere()
+    geometry = compute_gem_geometry(mesh)
+    g = _random_gauges(geometry.n_vertices)
+    conv = GEMConv(3, 4, 1, 2).double()
+    x = torch.randn(geometry.n_vertices, 3, 3, dtype=torch.float64)
+    in_new_gauges = _geometry_in_gauges(mesh, geometry, _turned_axes(geometry, g))
+    assert_close64(gem_conv_reference(conv, rotate_features(x, -g), in_new_gauges),
+                   rotate_features(gem_conv_reference(conv, x, geometry), -g))
 
 
 @pytest.mark.parametrize("in_order, out_order", ORDER_PAIRS)
 def test_conv_is_gauge_equivariant(in_order, out_order):
-    geometry = compute_gem_geometry(_bumpy_sphere())
+    mesh = _bumpy_sphere()
+    geometry = compute_gem_geometry(mesh)
     g = _random_gauges(geometry.n_vertices)
     conv = GEMConv(3, 4, in_order, out_order).double()
     x = torch.randn(geometry.n_vertices, 3, n_components(in_order), dtype=torch.float64)
-    y_new_gauge = conv(rotate_features(x, -g), _change_gauges(geometry, g))
+    in_new_gauges = _geometry_in_gauges(mesh, geometry, _turned_axes(geometry, g))
+    y_new_gauge = conv(rotate_features(x, -g), in_new_gauges)
     assert_close64(y_new_gauge, rotate_features(conv(x, geometry), -g))
 
 
 def test_linear_res_block_is_gauge_equivariant():
-    geometry = compute_gem_geometry(_bumpy_sphere())
+    mesh = _bumpy_sphere()
+    geometry = compute_gem_geometry(mesh)
     g = _random_gauges(geometry.n_vertices)
     block = GEMResBlock(3, 4, 2, 1, activation=None).double()
     x = torch.randn(geometry.n_vertices, 3, 5, dtype=torch.float64)
-    y_new_gauge = block(rotate_features(x, -g), _change_gauges(geometry, g))
+    in_new_gauges = _geometry_in_gauges(mesh, geometry, _turned_axes(geometry, g))
+    y_new_gauge = block(rotate_features(x, -g), in_new_gauges)
     assert_close64(y_new_gauge, rotate_features(block(x, geometry), -g))
 
 
@@ -372,6 +514,7 @@ def test_gem_cnn_defaults_match_the_paper_size():
     n = _n_params(model)
     print(f"GEM-CNN parameters: {n} (paper {PAPER_GEM_CNN_PARAMS})")
     assert abs(n - PAPER_GEM_CNN_PARAMS) / PAPER_GEM_CNN_PARAMS < 0.10
+    assert n == GEM_CNN_PARAMS
 
 
 def test_gem_cnn_output_shape():
@@ -379,13 +522,39 @@ def test_gem_cnn_output_shape():
     assert GEMCNN(5, 2)(torch.randn(mesh.n_vertices, 5), mesh).shape == (mesh.n_vertices, 2)
 
 
-def test_relabelling_vertices_permutes_the_output():
-    mesh = icosphere(3)
-    perm = torch.randperm(mesh.n_vertices)
-    model = GEMCNN(8, 2)
-    x = torch.randn(mesh.n_vertices, 8)
+def test_gem_cnn_on_a_turned_gauge_mesh_keeps_its_scalar_output():
+    mesh = icosphere(2, dtype=torch.float64)
+    model = GEMCNN(3, 2).double()
+    # Turns by whole steps of the nonlinearity's sample grid commute with it exactly.
+    g = 2 * math.pi / GEM_N_SAMPLES * torch.randint(0, GEM_N_SAMPLES, (mesh.n_vertices,)).double()
+    x = torch.randn(mesh.n_vertices, 3, dtype=torch.float64)
     with torch.no_grad():
-        assert_close32(model(x[perm], mesh.permute(perm)), model(x, mesh)[perm], atol=1e-5)
+        assert_close64(model(x, with_turned_gauges(mesh, g)), model(x, mesh))
+
+
+def relabel_rotation_change(seed: int) -> float:
+    """Relative change of an untrained GEM-CNN's output (64 -> 1, the defaults) on icosphere 3
+    when the mesh is relabelled and rigidly rotated (performance-facts.md; float32)."""
+    generator = torch.Generator().manual_seed(seed)
+    torch.manual_seed(seed)
+    mesh, model = icosphere(3), GEMCNN(RAY_EMBEDDING, 1)
+    x = torch.randn(mesh.n_vertices, RAY_EMBEDDING, generator=generator)
+    perm = torch.randperm(mesh.n_vertices, generator=generator)
+    q, r = torch.linalg.qr(torch.randn(3, 3, dtype=torch.float64, generator=generator))
+    rotation = q * torch.sign(torch.diagonal(r))
+    rotation = (rotation if torch.det(rotation) > 0 else -rotation).float()
+    relabelled = mesh.permute(perm)
+    moved = Mesh(relabelled.vertices @ rotation.T, relabelled.faces)
+    with torch.no_grad():
+        y, y_moved = model(x, mesh)[perm], model(x[perm], moved)
+    return float((y_moved - y).norm() / y.norm())
+
+
+def test_relabelling_and_rotating_the_mesh_barely_changes_the_gem_cnn():
+    changes = [relabel_rotation_change(seed) for seed in range(GAUGE_SEEDS)]
+    mean = sum(changes) / len(changes)
+    print(f"relabel + rotation, icosphere 3: mean {mean:.2e}, max {max(changes):.2e}")
+    assert mean <= GAUGE_ERROR_BOUND
 
 
 def test_gem_cnn_rejects_features_of_the_wrong_size():

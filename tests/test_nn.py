@@ -1,12 +1,16 @@
-"""Ray encoders and graph attention: the paper's sizes, shapes, and permutation equivariance."""
+"""Ray encoders and graph attention: the paper's sizes, shapes, the encoder's reach, and the
+permutation equivariance of every graph model."""
 
 from __future__ import annotations
 
 import pytest
 import torch
 
+from conftest import assert_close64
 from wof_teach import priors
-from wof_teach.nn import GAT, GCN, TUBE_BLOCKS, RayEncoder
+from wof_teach.nn import GAT, GCN, GEMCNN, GEMUNet, SPHERE_BLOCKS, TUBE_BLOCKS, RayEncoder
+
+RAY_ENCODER_PARAMS = {SPHERE_BLOCKS: 56_168, TUBE_BLOCKS: 3_160}  # RayEncoder's docstring: why
 
 
 def _n_params(module: torch.nn.Module) -> int:
@@ -17,6 +21,7 @@ def _n_params(module: torch.nn.Module) -> int:
 def test_ray_encoder_parameters_match_appendix_a1(blocks, samples, paper):
     encoder = RayEncoder() if blocks is None else RayEncoder(blocks)
     assert abs(_n_params(encoder) - paper) / paper < 0.10, _n_params(encoder)
+    assert _n_params(encoder) == RAY_ENCODER_PARAMS[blocks or SPHERE_BLOCKS]
     assert encoder(torch.randn(3, samples)).shape == (3, encoder.out_channels)
 
 
@@ -28,18 +33,43 @@ def test_each_block_halves_the_ray():
     assert x.shape == (2, 64, 2)                       # 256 / 2^7
 
 
+def _half_width(n_blocks: int) -> int:
+    """By hand: output j of a block reads its input j' in [2j - 3, 2j + 3] (conv1 and conv2, kernel
+    3, each add 1 on either side; the stride-2 conv reads positions 2j - 1..2j + 1 of conv2's
+    output; the skip's pool 2j, 2j + 1 lies inside). So after n blocks output j reads the samples
+    2^n j - h_n..2^n j + h_n with h_1 = 3, h_n = 2 h_(n-1) + 3."""
+    half = 0
+    for _ in range(n_blocks):
+        half = 2 * half + 3
+    return half
+
+
 def test_receptive_field_covers_the_whole_ray():
     assert RayEncoder().receptive_field() >= 256
     assert RayEncoder(TUBE_BLOCKS).receptive_field() >= 32
 
 
-def test_a_bright_step_changes_the_embedding_where_it_is():
-    encoder = RayEncoder().double()
-    ray = torch.zeros(2, 256, dtype=torch.float64)
-    ray[0, 100:] = 1.0                                  # boundary at sample 100
-    ray[1, 150:] = 1.0                                  # boundary at sample 150
-    e = encoder(ray)
-    assert not torch.allclose(e[0], e[1])
+@pytest.mark.parametrize("blocks", [SPHERE_BLOCKS, TUBE_BLOCKS, (4,), (4, 4)])
+def test_receptive_field_is_the_hand_computed_one(blocks):
+    # e.g. one block: 7 samples; two: 19; the paper's seven: 763.
+    assert RayEncoder(blocks).receptive_field() == 2 * _half_width(len(blocks)) + 1
+
+
+@pytest.mark.parametrize("blocks, samples", [(TUBE_BLOCKS, 32), ((4, 4), 24)])
+def test_an_output_position_reads_exactly_its_window(blocks, samples):
+    # With positive weights and inputs every ReLU passes, so the gradient is non-zero exactly
+    # where an input can reach the output: the window of _half_width, cut at the ray's ends.
+    encoder = RayEncoder(blocks).double()
+    with torch.no_grad():
+        for p in encoder.parameters():
+            p.copy_(p.abs() + 0.01)
+    n, half = len(blocks), _half_width(len(blocks))
+    for j in range(samples // 2 ** n):
+        rays = (torch.rand(1, samples, dtype=torch.float64) + 0.1).requires_grad_()
+        encoder.blocks(rays[:, None, :])[0, :, j].sum().backward()       # output position j
+        reached = (rays.grad[0] != 0).nonzero()[:, 0]
+        expected = torch.arange(max(0, 2 ** n * j - half), min(samples, 2 ** n * j + half + 1))
+        assert torch.equal(reached, expected), (j, reached.tolist())
 
 
 def test_ray_encoder_rejects_a_batch_of_images():
@@ -57,15 +87,18 @@ def test_gat_output_shape_on_the_icosphere():
     assert out.shape == (mesh.n_vertices, 2)
 
 
-@pytest.mark.parametrize("model_cls", [GAT, GCN])
+@pytest.mark.parametrize("model_cls", [GAT, GCN, GEMCNN, GEMUNet])
 def test_relabelling_vertices_relabels_the_output(model_cls):
-    mesh = priors.icosphere(2, dtype=torch.float64)
+    # GEM-CNN and GEM-UNet pick their gauges from the mesh's shape, not from the labels, and the
+    # hierarchy's parents relabel with the vertices, so relabelling is exact for all four.
+    mesh = priors.icosphere(3, dtype=torch.float64)
     model = model_cls(8, 3).double().eval()
     x = torch.randn(mesh.n_vertices, 8, dtype=torch.float64)
     perm = torch.randperm(mesh.n_vertices)
-    out = model(x, mesh)
-    out_perm = model(x[perm], mesh.permute(perm))
-    torch.testing.assert_close(out_perm, out[perm], atol=1e-10, rtol=0)
+    with torch.no_grad():
+        out = model(x, mesh)
+        out_perm = model(x[perm], mesh.permute(perm))
+    assert_close64(out_perm, out[perm])
 
 
 def test_gcn_cannot_tell_a_pattern_from_its_mirror_image():

@@ -4,23 +4,26 @@ paper's GEM-UNet (size, gauge invariance, relabelling, priors with and without a
 from __future__ import annotations
 
 import dataclasses
-import functools
+import importlib
 import math
 
 import pytest
 import torch
 from torch import Tensor
 
-from wof_teach.nn import GEMUNet, change_multires_gauges, multires_geometry, unet_levels
+from conftest import assert_close64
+from wof_teach.nn import (GEMUNet, change_multires_gauges, multires_geometry, unet_levels,
+                          with_turned_multires_gauges)
 from wof_teach.nn.gem import GEM_N_SAMPLES
 from wof_teach.nn.gem_kernel import rotate_features
 from wof_teach.nn.gem_geometry import gem_geometry
 from wof_teach.nn.pool import change_pool_gauges, pool, pool_geometry, unpool
 from wof_teach.priors import Mesh, cylinder, icosphere, tube
 
-ATOL64 = 1e-10
-assert_close64 = functools.partial(torch.testing.assert_close, atol=ATOL64, rtol=0)
+unet_module = importlib.import_module("wof_teach.nn.unet")
 PAPER_GEM_UNET_PARAMS = 326_000  # appendix A.3
+GEM_UNET_PARAMS = 338_289        # ours for 64 -> 1 (GEMUNet's docstring says why it differs)
+TRAINING_STEPS = 20
 RAY_EMBEDDING = 64
 
 
@@ -120,6 +123,7 @@ def test_pool_geometry_checks_the_parent_map():
 def test_gem_unet_defaults_match_the_paper_size():
     n = sum(p.numel() for p in GEMUNet(RAY_EMBEDDING, 1).parameters())
     assert abs(n - PAPER_GEM_UNET_PARAMS) <= 0.10 * PAPER_GEM_UNET_PARAMS, n
+    assert n == GEM_UNET_PARAMS
 
 
 def test_unet_levels_are_the_papers():
@@ -136,21 +140,59 @@ def test_unet_levels_are_the_papers():
 
 def test_gem_unet_on_scalars_is_invariant_to_the_gauges():
     mesh = icosphere(3, dtype=torch.float64)
-    model = GEMUNet(3, 2, levels=(3, 2, 1)).double()
-    geo = multires_geometry(mesh, (3, 2, 1))
+    levels = (3, 2, 1)
+    model = GEMUNet(3, 2, levels=levels).double()
+    geo = multires_geometry(mesh, levels)
     # Gauge turns by whole steps of the nonlinearity's sample grid commute with it exactly, so
     # the network's scalar output must not move at all (the layers' own equivariance is exact).
     gauges = [2 * math.pi / GEM_N_SAMPLES * torch.randint(0, GEM_N_SAMPLES, (g.n_vertices,)).double()
               for g in geo.geometries]
-    turned = change_multires_gauges(geo, gauges)
+    turned = with_turned_multires_gauges(mesh, levels, gauges)
     x = torch.randn(mesh.n_vertices, 3, dtype=torch.float64)
     with torch.no_grad():
-        assert_close64(model(x, turned), model(x, geo))
+        assert_close64(model(x, turned), model(x, mesh))
         # Any other turn only meets the 7-sample nonlinearity's approximation.
         free = [2 * math.pi * torch.rand(g.n_vertices, dtype=torch.float64) for g in geo.geometries]
-        turned = change_multires_gauges(geo, free)
-        y = model(x, geo)
+        turned = with_turned_multires_gauges(mesh, levels, free)
+        y = model(x, mesh)
         assert (model(x, turned) - y).norm() < 0.1 * y.norm()
+
+
+def test_turned_multires_gauges_are_the_changed_geometry():
+    mesh, levels = icosphere(2, dtype=torch.float64), (2, 1, 0)
+    geo = multires_geometry(mesh, levels)
+    g_rad = [torch.rand(g.n_vertices, dtype=torch.float64) for g in geo.geometries]
+    expected = change_multires_gauges(geo, g_rad)
+    turned = multires_geometry(with_turned_multires_gauges(mesh, levels, g_rad), levels)
+    for a, b in zip(turned.geometries, expected.geometries):
+        assert_close64(a.theta_rad, b.theta_rad)
+    for a, b in zip(turned.pools, expected.pools):
+        assert_close64(a.transport_rad, b.transport_rad)
+
+
+def test_a_training_loop_on_one_template_computes_the_levels_once(monkeypatch):
+    calls = {"multires": 0, "geometry": 0}
+
+    def counted(name, fn):
+        def wrapper(*args, **kwargs):
+            calls[name] += 1
+            return fn(*args, **kwargs)
+        return wrapper
+
+    monkeypatch.setattr(unet_module, "compute_multires_geometry",
+                        counted("multires", unet_module.compute_multires_geometry))
+    monkeypatch.setattr(unet_module, "compute_gem_geometry",
+                        counted("geometry", unet_module.compute_gem_geometry))
+    template = icosphere(4)
+    model = GEMUNet(4, 1, blocks=(4,))
+    optimizer = torch.optim.SGD(model.parameters(), lr=1e-3)
+    for _ in range(TRAINING_STEPS):
+        loss = model(torch.randn(template.n_vertices, 4), template).square().mean()
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    assert calls["multires"] == 1
+    assert calls["geometry"] == 2                      # the coarse levels; the fine one is the mesh's
 
 
 def test_change_multires_gauges_needs_one_angle_tensor_per_level():
@@ -165,16 +207,6 @@ def test_gem_unet_output_shape_on_every_prior():
     for mesh in (icosphere(4), cylinder(4), tube(line, 4, radius_mm=2.0)):
         with torch.no_grad():
             assert model(torch.randn(mesh.n_vertices, 5), mesh).shape == (mesh.n_vertices, 2)
-
-
-def test_relabelling_vertices_permutes_the_unet_output():
-    mesh = icosphere(3)
-    perm = torch.randperm(mesh.n_vertices)
-    model = GEMUNet(8, 2)
-    x = torch.randn(mesh.n_vertices, 8)
-    with torch.no_grad():
-        torch.testing.assert_close(model(x[perm], mesh.permute(perm)), model(x, mesh)[perm],
-                                   atol=1e-5, rtol=0)
 
 
 def test_gem_unet_reaches_further_than_gem_cnn():

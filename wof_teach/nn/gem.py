@@ -8,7 +8,6 @@ The kernels that keep a layer gauge equivariant, and why, are in `gem_kernel`.
 from __future__ import annotations
 
 import math
-import weakref
 from collections.abc import Callable
 
 import torch
@@ -17,9 +16,10 @@ from torch import Tensor, nn
 from wof_teach.priors import Mesh
 
 from .gem_geometry import DEFAULT_N_RINGS, GemGeometry, gem_geometry
-from .gem_kernel import slot_matrices, slot_to_output, n_components, self_interaction_basis
+from .gem_kernel import n_components, self_interaction_basis, slot_groups, slot_to_output, slot_turns
 
-GEM_LAYERS, GEM_WIDTH, GEM_MAX_ORDER = 3, 16, 2  # appendix A.3 (about 86.2K parameters)
+GEM_LAYERS, GEM_WIDTH = 3, 16  # appendix A.3 ("layers 3, width 16"; 84,625 parameters, see GEMCNN)
+GEM_MAX_ORDER = 2              # not in the paper: the reference gem_cnn's order
 GEM_N_SAMPLES = 7                                # regular nonlinearity samples (reference, order 2)
 VERTEX_BLOCK = 1024                              # vertices per block in GEMConv.forward
 
@@ -59,38 +59,59 @@ class GEMLinear(nn.Module):
         return y
 
 
-def slot_operator(geometry: GemGeometry, in_order: int, out_order: int,
-                  dtype: torch.dtype | None = None) -> Tensor:
-    """Per vertex p and in-edge d (from q): features of q -> ring-weighted, averaged slots at p.
+def slot_operator(geometry: GemGeometry, in_order: int, out_order: int, dtype: torch.dtype,
+                  device: torch.device) -> tuple[tuple[Tensor, Tensor], ...]:
+    """Per vertex p and input order m: which neighbour entries it reads, and how they feed its
+    ring-weighted, averaged slots (`slot_turns`), laid out for one bmm.
 
-    Entry [p, d, m, (r, s, i)] = ring_w[e, r] / deg(p) * (slot matrix of edge e)[s, i, m] for the
-    d-th edge e into p (`geometry.in_edges`), zero for padding. The slot matrix holds the slot
-    values of the unit inputs, transport included. Computed once per geometry, order pair and
-    dtype (in the geometry's precision, then cast), so a float32 network on a float64 mesh does
-    not convert hundreds of MB on every call.
+    Entry [p, (r, s, i), (j, d)] of the order-m matrix = ring_w[e, r] / deg(p) * (how entry j of
+    order m at the source of e feeds slot v_s[i], transport included), e the d-th edge into p
+    (`GemGeometry.in_edges`); zero for padding. Computed in the geometry's precision, then cast,
+    and kept on the geometry per order pair, dtype and device, so a model computes it once per
+    template.
 
     Returns:
-        (V, D, 2 M_in + 1, R S 2) in `dtype` (default: the geometry's).
+        per input order m = 0..M_in, a pair: rows (V, n_m, D) int64, which row of the order's
+        entries stacked entry by entry, (n_m (V + 1), C), to read: j (V + 1) + source of the
+        d-th in-edge (padding: the zero row V); and the matrix (V, R S_m 2, n_m D) in `dtype`
+        (n_0 = 1, n_m = 2).
     """
-    per_geometry = _OPERATORS.setdefault(geometry, {})
-    dtype = geometry.theta_rad.dtype if dtype is None else dtype
-    if (in_order, out_order, dtype) not in per_geometry:
-        slot_mat = slot_matrices(geometry.theta_rad, geometry.transport_rad, in_order,
-                                  out_order)                                     # (E, m, S, 2)
-        dst = geometry.edge_index[1]
-        degree = torch.bincount(dst, minlength=geometry.n_vertices).to(slot_mat)  # (V,)
-        mean_w = geometry.ring_w / degree[dst, None]                             # (E, R)
-        # e edge, m input component, r ring, s slot, i slot entry
-        edge_op = torch.einsum("emsi,er->emrsi", slot_mat, mean_w).flatten(2)   # (E, m, R S 2)
-        edge_op = torch.cat([edge_op, edge_op.new_zeros(1, *edge_op.shape[1:])])  # row E: padding
-        per_geometry[(in_order, out_order, dtype)] = edge_op[geometry.in_edges].to(dtype)
-    return per_geometry[(in_order, out_order, dtype)]                            # (V, D, m, J)
+    def compute(geo: GemGeometry) -> tuple[tuple[Tensor, Tensor], ...]:
+        # Built with the vertices as the last (contiguous) axis, where elementwise work is fast,
+        # and turned vertex-first once at the end.
+        source, mean_w, theta_rad, transport_rad = geo.derived("gem_in_edge_tables", _in_edge_tables)
+        out = []
+        for m, (turn, sign) in enumerate(slot_turns(theta_rad, transport_rad, in_order, out_order)):
+            # turn: (S_m, D, V)
+            w_cos, w_sin = mean_w * turn.cos(), mean_w * turn.sin()              # (R, S_m, D, V) each
+            # Entries (i, j) of [[c, -sign s], [s, sign c]], row-major; order 0 has column j = 0.
+            entries = [w_cos, w_sin] if m == 0 else [w_cos, -sign * w_sin, w_sin, sign * w_cos]
+            n_j = 1 if m == 0 else 2
+            op = torch.stack(entries, dim=2).unflatten(2, (2, n_j))              # (R, S_m, 2, n_j, D, V)
+            op = op.permute(5, 0, 1, 2, 3, 4).flatten(4).flatten(1, 3)           # (V, R S_m 2, n_j D)
+            rows = (torch.arange(n_j, device=source.device)[None, :, None] * (geo.n_vertices + 1)
+                    + source[:, None])                                           # (V, n_j, D)
+            # e.g. V = 642, j = 1, source 7: row 643 + 7 = 650 (the sin m entry of vertex 7).
+            out.append((rows.to(device), op.to(dtype=dtype, device=device)))
+        return tuple(out)
+    return geometry.derived(("gem_slot_operator", in_order, out_order, dtype, device), compute)
 
 
-# One entry per live geometry (they compare by identity), dropped with it.
-# Keys (M_in, M_out, dtype).
-_OPERATORS: weakref.WeakKeyDictionary[GemGeometry, dict[tuple[int, int, torch.dtype], Tensor]] = (
-    weakref.WeakKeyDictionary())
+def _in_edge_tables(geo: GemGeometry) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """What every order pair's `slot_operator` reads, in-edge by in-edge (padding: no edge).
+
+    Returns:
+        source (V, D) int64 (V for padding); mean_w (R, 1, D, V) ring_w / deg(p) (0 for
+        padding); theta_rad and transport_rad (D, V) (0 for padding).
+    """
+    src, dst = geo.edge_index
+    in_edges = geo.in_edges.T                                                    # (D, V)
+    degree = torch.bincount(dst, minlength=geo.n_vertices).to(geo.ring_w)       # (V,)
+    mean_w = torch.cat([geo.ring_w / degree[dst, None],
+                        geo.ring_w.new_zeros(1, geo.n_rings)])[in_edges]         # (D, V, R)
+    angles = [torch.cat([a, a.new_zeros(1)])[in_edges] for a in (geo.theta_rad, geo.transport_rad)]
+    source = torch.cat([src, src.new_tensor([geo.n_vertices])])[geo.in_edges]   # (V, D)
+    return source, mean_w.permute(2, 0, 1).contiguous()[:, None], angles[0], angles[1]
 
 
 class GEMConv(nn.Module):
@@ -100,8 +121,9 @@ class GEMConv(nn.Module):
           + self-interaction(x_p) + bias on rho_0.
 
     The weights W do not depend on the edge, so the code first sums the slots v_s (see
-    `_slot_values`) over each vertex's neighbours per ring (`slot_operator`), then applies W once
-    per vertex: the same sum, with V rather than E rows through the weights.
+    `slot_turns`) over each vertex's neighbours per ring (`slot_operator`),
+    then applies W once per vertex: the same sum, with V rather than E rows through the weights.
+    `gem_reference.gem_conv_reference` computes it edge by edge, as written above.
 
     Args:
         in_channels, out_channels: C_in, C_out.
@@ -120,6 +142,7 @@ class GEMConv(nn.Module):
         self.in_order, self.out_order, self.n_rings = in_order, out_order, n_rings
         route = slot_to_output(in_order, out_order).float()
         self.register_buffer("route", route)                         # (B, S, 2, 2M_out+1)
+        self.groups = slot_groups(in_order, out_order)               # slots per input order
         std = 1 / math.sqrt(in_channels * n_components(in_order))
         self.weight = nn.Parameter(std * torch.randn(n_rings, len(route), out_channels, in_channels))
         self.self_interaction = GEMLinear(in_channels, out_channels, in_order, out_order)
@@ -130,25 +153,31 @@ class GEMConv(nn.Module):
             raise ValueError(f"geometry has {geometry.n_rings} rings but this layer was built with "
                              f"n_rings={self.n_rings}; compute it with gem_geometry(mesh, "
                              f"n_rings={self.n_rings})")
-        # Transport x_q into p's gauge first (inside the operator), else y depends on the gauge.
-        # J = R S 2 numbers per channel: ring, slot, slot entry.
-        ops = slot_operator(geometry, self.in_order, self.out_order, x.dtype)  # (V, D, m, J)
+        # Transport x_q into p's gauge first (inside the slots), else y depends on the gauge.
+        ops = slot_operator(geometry, self.in_order, self.out_order, x.dtype, x.device)
         n_vertices, n_channels, n_in = x.shape
-        x_t = torch.cat([x.transpose(1, 2), x.new_zeros(1, n_in, n_channels)])   # (V+1, m, C)
-        src = torch.cat([geometry.edge_index[0], geometry.edge_index.new_tensor([n_vertices])])
-        neighbours = src[geometry.in_edges]                     # (V, D), padding -> row V
+        x_t = torch.cat([x.transpose(0, 2), x.new_zeros(n_in, n_channels, 1)], dim=2)  # (m, C, V+1)
+        # Each input order's entries stacked, one row per vertex and entry: order 0 is component
+        # 0, order m components 2m-1 and 2m.
+        x_orders = [x_t[:1]] + [x_t[2 * m - 1:2 * m + 1] for m in range(1, self.in_order + 1)]
+        x_orders = [x_m.transpose(1, 2).flatten(0, 1) for x_m in x_orders]      # (n_m (V+1), C)
         # r ring, b basis element, o/c out/in channel, s slot, i slot entry, k out component
         w = torch.einsum("rboc,bsik->rsicok", self.weight, self.route)  # (R, S, 2, C, C_out, k)
-        w_flat = w.flatten(0, 3).flatten(1)                              # (R S 2 C, C_out k)
+        w_orders = [w[:, slots].flatten(0, 3).flatten(1) for slots in self.groups]
+        # w_orders[m]: (R S_m 2 C, C_out k), the weights of the slots that read order m.
         # Vertex blocks keep every intermediate a few MB, so the cost stays linear in V (one
         # pass over 40K vertices at once spills the caches and pays for fresh pages).
         blocks = []
         for start in range(0, n_vertices, VERTEX_BLOCK):
-            rows = slice(start, start + VERTEX_BLOCK)
-            x_nbr = x_t[neighbours[rows]]                                        # (B, D, m, C)
-            # slots[p] = sum over in-edges d and components m of ops[p, d, m]^T x_q: one bmm.
-            slots = ops[rows].flatten(1, 2).transpose(1, 2) @ x_nbr.flatten(1, 2)  # (B, J, C)
-            blocks.append(slots.flatten(1) @ w_flat)                             # (B, C_out k)
+            block = slice(start, start + VERTEX_BLOCK)
+            y_block = None
+            for x_m, (rows, op), w_m in zip(x_orders, ops, w_orders):
+                index = rows[block]                                              # (B, n_m, D)
+                x_nbr = x_m.index_select(0, index.flatten()).view(index.shape[0], -1, n_channels)
+                # x_nbr: (B, n_m D, C). slots[p, (r, s, i)] = sum over entries j, in-edges d.
+                slots = (op[block] @ x_nbr).flatten(1)                           # (B, R S_m 2 C)
+                y_block = slots @ w_m if y_block is None else y_block.addmm_(slots, w_m)
+            blocks.append(y_block)                                               # (B, C_out k)
         y = torch.cat(blocks).unflatten(1, w.shape[-2:])                         # (V, C_out, k)
         return y + self.self_interaction(x)
 
@@ -232,6 +261,13 @@ class GEMCNN(nn.Module):
     Block 1 lifts the input scalars (order 0) to orders 0..max_order, the middle blocks keep
     them, the last returns to scalars; a Linear maps its width to the outputs.
 
+    Size: with 64 inputs and 1 output the defaults have 84,625 parameters; the paper reports
+    86.2K (appendix A.3 and table B) but states only "layers 3, width 16". The choices it leaves
+    open are the reference gem_cnn's: orders up to 2, 2 rings, 7 samples, GemResNetBlock's shape
+    (the shortcut a GEMConv where sizes or orders change), one self-interaction per conv. The 1.6K
+    (1.8 %) it has more cannot be placed from the text (one input channel more would add 352;
+    no choice of order or rings lands within 1K of it), so we keep the reference's choices.
+
     Args:
         in_channels: scalar features per vertex (the ray encoder's 64 for the sphere).
         out_channels: predictions per vertex (1 radius; 2 for the nested LV radii).
@@ -241,7 +277,9 @@ class GEMCNN(nn.Module):
         n_rings, n_samples: as GEMResBlock.
 
     Shapes:
-        x (V, in_channels), mesh with V vertices (or its GemGeometry) -> (V, out_channels).
+        x (V, in_channels), mesh with V vertices -> (V, out_channels). The mesh's GEM geometry is
+        computed on the first call and kept on it (`gem_geometry`): call the model on the same
+        template every step (turn the rays, not the mesh).
     """
 
     def __init__(self, in_channels: int, out_channels: int, *, n_layers: int = GEM_LAYERS,
@@ -258,8 +296,8 @@ class GEMCNN(nn.Module):
             + [GEMResBlock(width, width, max_order, 0, **kw)])
         self.head = nn.Linear(width, out_channels)
 
-    def forward(self, x: Tensor, mesh: Mesh | GemGeometry) -> Tensor:
-        geometry = mesh if isinstance(mesh, GemGeometry) else gem_geometry(mesh, n_rings=self.n_rings)
+    def forward(self, x: Tensor, mesh: Mesh) -> Tensor:
+        geometry = gem_geometry(mesh, n_rings=self.n_rings)           # kept on the mesh
         if x.ndim != 2 or x.shape != (geometry.n_vertices, self.in_channels):
             raise ValueError(f"x must be (V, C) = ({geometry.n_vertices}, {self.in_channels}): "
                              f"{self.in_channels} scalar features per mesh vertex, got "

@@ -1,16 +1,22 @@
 """Precompute what a gauge-equivariant mesh convolution needs: gauges, log maps, parallel transport.
 
 Chapter "Gauge equivariance". Positions are in the mesh's unit (world mm, or unitless on the unit
-icosphere); angles are radians in a vertex's tangent gauge (x-axis `gauge_x`, y-axis n x gauge_x)."""
+icosphere); angles are radians in a vertex's tangent gauge (x-axis `gauge_x`, y-axis n x gauge_x).
+
+The geometry is kept on the template it was computed from (`Mesh.derived`), so a model called on
+the same template every step computes it once. A training loop passes that template itself and
+turns the rays, not the mesh (a rigidly turned copy is a new Mesh, with its own geometry: the same
+numbers, the gauges turned with it, see `reference_neighbours`).
+"""
 
 from __future__ import annotations
 
 import dataclasses
-
 import math
-import weakref
+from collections.abc import Callable, Hashable
 from dataclasses import dataclass
 from functools import cached_property
+from typing import Any
 
 import torch
 import torch.nn.functional as F
@@ -19,9 +25,14 @@ from torch import Tensor
 from wof_teach.priors import Mesh
 
 DEFAULT_N_RINGS = 2
-# Direction used only to choose each vertex's reference neighbour (see `tangent_frames`). Any
-# fixed direction works; an "irrational" one keeps exact ties between neighbours out of the way.
+GEOMETRY_KEY = "gem_geometry"  # key of the geometry kept on a Mesh, with the number of rings
+# Direction used only where a vertex's neighbourhood leaves no intrinsic choice (see
+# `reference_neighbours`); an "irrational" one keeps exact ties between neighbours out of the way.
 REFERENCE_HINT = (1.0, math.sqrt(2.0), math.pi)
+# Edge lengths closer than this many float steps of the largest coordinate are a tie: rounding
+# (of a rotation, of the prior's own construction) moves them by a few steps, a real difference
+# in edge length by far more.
+TIE_STEPS = 64
 MIN_TANGENT = 1e-9      # a reference edge whose tangent part is shorter (relative) has no direction
 MIN_NORMAL_DOT = -0.99  # normals across an edge closer to opposite than this: no unique transport
 MIN_NORMAL_NORM = 0.5   # Mesh.vertex_normals is unit or, where face normals cancel, zero
@@ -38,9 +49,9 @@ class GemGeometry:
 
     edge_index: Tensor     # (2, E) int64, row 0 source q, row 1 target p
     theta_rad: Tensor      # (E,) log-map angle: direction of q - p in p's gauge, in (-pi, pi]
-    r: Tensor              # (E,) log-map distance |q - p| (edge length), in the vertex unit
+    edge_length: Tensor    # (E,) log-map distance |q - p|, in the vertex unit (mm, or unitless)
     transport_rad: Tensor  # (E,) parallel transport g_{q->p}: angle a in q's gauge -> a + g in p's
-    ring_w: Tensor         # (E, n_rings) tent weights of r / (p's mean edge length), see `ring_weights`
+    ring_w: Tensor         # (E, n_rings) tent weights of edge_length / (p's mean), see `ring_weights`
     normals: Tensor        # (V, 3) unit area-weighted vertex normals
     gauge_x: Tensor        # (V, 3) unit tangent x-axis of each gauge, towards the reference neighbour
 
@@ -55,65 +66,132 @@ class GemGeometry:
     @cached_property
     def in_edges(self) -> Tensor:
         """(V, D) int64 the edges into each vertex side by side, in edge order, padded with E (no
-        edge); D is the largest in-degree. E.g. targets [1, 0, 1] -> [[1, 3], [0, 2]]."""
-        dst = self.edge_index[1]
-        n_edges = dst.shape[0]
-        degree = torch.bincount(dst, minlength=self.n_vertices)               # (V,)
-        order = torch.argsort(dst, stable=True)                               # grouped by target
-        first = torch.cumsum(degree, 0) - degree                              # e.g. [1, 2] -> [0, 1]
-        column = torch.arange(n_edges, device=dst.device) - first[dst[order]]  # place in its group
-        table = torch.full((self.n_vertices, int(degree.max())), n_edges, dtype=torch.int64,
-                           device=dst.device)
-        table[dst[order], column] = order
-        return table
+        edge); D is the largest in-degree (`in_edge_table`)."""
+        return in_edge_table(self.edge_index[1], self.n_vertices)
 
     @property
     def gauge_y(self) -> Tensor:
         """(V, 3) unit tangent y-axis, n x gauge_x (a quarter turn anticlockwise seen from outside)."""
         return torch.linalg.cross(self.normals, self.gauge_x, dim=1)
 
+    def derived(self, key: Hashable, compute: Callable[[GemGeometry], Any]) -> Any:
+        """`compute(self)`, computed once per `key` and kept on this geometry (as `Mesh.derived`):
+        the convolutions keep their per-vertex operators here. A geometry in other gauges
+        (`change_gauges`) is a new object and starts with nothing kept."""
+        kept = self.__dict__.setdefault("_derived", {})  # frozen dataclass: not via setattr
+        if key not in kept:
+            kept[key] = compute(self)
+        return kept[key]
 
-def tangent_frames(vertices: Tensor, edge_index: Tensor, normals: Tensor) -> tuple[Tensor, Tensor]:
-    """Each vertex's gauge: its normal and the tangent direction of a reference neighbour.
 
-    The GEM paper points the x-axis at "a" neighbour; any choice works because the network is
-    gauge equivariant. We choose the neighbour q maximising (q - p) . REFERENCE_HINT rather than
-    the first by label, so relabelling the vertices picks the same neighbour: the regular
-    nonlinearity is only approximately equivariant, and a label-dependent gauge would leak that
-    approximation into an otherwise exact permutation equivariance.
+def in_edge_table(dst: Tensor, n_vertices: int) -> Tensor:
+    """The edges into each vertex side by side, in edge order, padded with E (no edge).
 
     Args:
-        vertices: (V, 3) positions.
-        edge_index: (2, E) int64 directed edges, row 0 source, row 1 target.
-        normals: (V, 3) unit normals.
+        dst: (E,) int64 target of each edge.
+        n_vertices: V.
 
     Returns:
-        ref (V,) int64 reference neighbour of each vertex; gauge_x (V, 3) unit tangent vectors.
+        (V, D) int64, D the largest in-degree. E.g. targets [1, 0, 1] -> [[1, 3], [0, 2]].
     """
-    src, dst = edge_index
+    n_edges = dst.shape[0]
+    degree = torch.bincount(dst, minlength=n_vertices)                        # (V,)
+    order = torch.argsort(dst, stable=True)                                   # grouped by target
+    first = torch.cumsum(degree, 0) - degree                                  # e.g. [1, 2] -> [0, 1]
+    target = dst[order]
+    column = torch.arange(n_edges, device=dst.device) - first[target]         # place in its group
+    table = torch.full((n_vertices, int(degree.max()) if n_edges else 0), n_edges,
+                       dtype=torch.int64, device=dst.device)
+    table[target, column] = order
+    return table
+
+
+def anticlockwise_next(mesh: Mesh) -> Tensor:
+    """For every edge q -> p of `mesh.edge_index`, the edge from p's next neighbour anticlockwise.
+
+    A face (a, b, c) runs anticlockwise seen from outside, so around its corner a the neighbour
+    after b is c: the next edge of b -> a is c -> a, and likewise at b and c.
+
+    Returns:
+        (E,) int64 index into `mesh.edge_index` of the next edge into the same target; E where
+        there is none (q is the last neighbour of a boundary vertex p).
+    """
+    edges = mesh.edges                                      # (E_u, 2) i < j, sorted; E = 2 E_u
+    n_undirected = edges.shape[0]
+    sides = mesh.faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 3, 2)          # (F, 3, 2) ab, bc, ca
+    low, high = sides.min(dim=2).values, sides.max(dim=2).values          # (F, 3) each
+    # Find each side among the edges: row `low` of the sorted edges starts at first[low] and
+    # lists its j ascending, so the side sits after the entries of that row with j < high.
+    # e.g. edges (0, 1), (0, 4), (1, 2): first = [0, 2, 3]; side (0, 4) -> 0 + 1 = edge 1.
+    per_row = torch.bincount(edges[:, 0], minlength=mesh.n_vertices)     # (V,)
+    first = torch.cumsum(per_row, 0) - per_row                           # (V,)
+    k = torch.arange(int(per_row.max()), device=edges.device)            # (K,)
+    start = _take(first, low)                                            # (F, 3)
+    slot = (start[..., None] + k).clamp(max=n_undirected - 1)            # (F, 3, K)
+    in_row = k < _take(per_row, low)[..., None]                          # (F, 3, K)
+    undirected = start + (in_row & (_take(edges[:, 1], slot) < high[..., None])).sum(-1)  # (F, 3)
+    # edge_index column e is i -> j of edges[e], column E_u + e is j -> i.
+    forward = undirected + n_undirected * (sides[..., 0] > sides[..., 1])  # (F, 3) a->b, b->c, c->a
+    backward = undirected + n_undirected * (sides[..., 0] < sides[..., 1])  # b->a, c->b, a->c
+    following = torch.full((2 * n_undirected,), 2 * n_undirected, dtype=torch.int64,
+                           device=edges.device)
+    # Around a: b->a is followed by c->a (backward ab, forward ca); around b: c->b by a->b;
+    # around c: a->c by b->c.
+    following[backward] = forward[:, [2, 0, 1]]
+    return following
+
+
+def reference_neighbours(mesh: Mesh, in_edges: Tensor | None = None) -> Tensor:
+    """Each vertex's reference neighbour, chosen from the mesh's own shape where it can be.
+
+    The GEM paper points the x-axis at "a" neighbour; any choice works because the network is
+    gauge equivariant, but the regular nonlinearity is so only approximately, and every gauge that
+    changes costs a little of it. So the choice here depends on neither the labels nor the mesh's
+    orientation in the world: relabelling and rigidly moving the mesh pick the same neighbours.
+    Vertex p reads the lengths of its edges anticlockwise from each neighbour q, (|q - p|,
+    |q' - p|, |q'' - p|, ...), and takes the q whose sequence is largest (compared entry by
+    entry, lengths within rounding counting as equal). Only where that leaves a tie, a
+    neighbourhood whose lengths repeat under a turn (the 12 five-fold vertices of an icosphere,
+    the 2-fold midpoints of its base edges), no intrinsic choice exists; the tie goes to the
+    neighbour furthest along the fixed world direction REFERENCE_HINT.
+
+    With a fixed world direction alone (the choice before), a random rotation changed about 95 %
+    of the gauges of icosphere 3 and a random GEM-CNN's output by 3.7e-2 (relative, mean of 5
+    seeds); with this choice 20 to 40 gauges of 642 change, and the output by 0.9e-2 (see
+    bench/bench_nn.py).
+
+    Args:
+        mesh: faces counter-clockwise seen from outside; its `edge_index` (2, E) are the edges.
+        in_edges: (V, D) `in_edge_table` of those edges, if already at hand.
+
+    Returns:
+        (V,) int64 index of each vertex's reference neighbour.
+    """
+    vertices = mesh.vertices
+    src, dst = mesh.edge_index
     n_vertices, n_edges = vertices.shape[0], src.shape[0]
-    hint = torch.tensor(REFERENCE_HINT, dtype=vertices.dtype, device=vertices.device)
-    score = (vertices[src] - vertices[dst]) @ hint                                   # (E,)
-    best = torch.full((n_vertices,), -math.inf, dtype=score.dtype, device=score.device)
-    best = best.scatter_reduce(0, dst, score, reduce="amax")                         # (V,)
-    # Among edges into p that reach the best score (one, barring exact ties), take the first.
-    column = torch.where(score == best[dst], torch.arange(n_edges, device=src.device), n_edges)
-    first = torch.full((n_vertices,), n_edges, dtype=torch.int64, device=src.device)
-    first = first.scatter_reduce(0, dst, column, reduce="amin")                      # (V,)
-    if (first == n_edges).any():
-        i = int((first == n_edges).nonzero()[0])
+    table = in_edge_table(dst, n_vertices) if in_edges is None else in_edges   # (V, D)
+    has_edges = table[:, 0] < n_edges if table.shape[1] else torch.zeros(n_vertices, dtype=torch.bool)
+    if not bool(has_edges.all()):
+        i = int((~has_edges).nonzero()[0])
         raise ValueError(f"vertex {i} has no edges: every vertex needs a neighbour for its gauge; "
                          f"drop vertices that are in no face")
-    ref = src[first]                                                                 # (V,)
-    d = vertices[ref] - vertices                                                     # (V, 3)
-    tangent = d - (d * normals).sum(1, keepdim=True) * normals                       # (V, 3)
-    short = tangent.norm(dim=1) <= MIN_TANGENT * d.norm(dim=1)
-    if short.any():
-        i = int(short.nonzero()[0])
-        raise ValueError(f"vertex {i}: the edge to its reference neighbour {int(ref[i])} is "
-                         f"parallel to its normal, so it gives no tangent direction; is the mesh "
-                         f"degenerate there?")
-    return ref, F.normalize(tangent, dim=1)
+    d = _take(vertices, src) - _take(vertices, dst)                              # (E, 3) q - p
+    length = torch.cat([d.norm(dim=1), d.new_full((1,), -1.0)])                   # row E: none
+    following = torch.cat([anticlockwise_next(mesh), src.new_full((1,), n_edges)])  # (E + 1,)
+    tie = TIE_STEPS * torch.finfo(vertices.dtype).eps * float(vertices.abs().max())
+    candidate = table < n_edges                                                   # (V, D)
+    step = table                                  # the k-th edge on, anticlockwise, from each
+    for _ in range(table.shape[1]):
+        value = _take(length, step).masked_fill(~candidate, -math.inf)            # (V, D)
+        candidate &= value >= value.max(dim=1, keepdim=True).values - tie
+        step = _take(following, step)
+    hint = torch.tensor(REFERENCE_HINT, dtype=vertices.dtype, device=vertices.device)
+    score = torch.cat([(d * hint).sum(1), d.new_zeros(1)])                        # (E + 1,)
+    score = _take(score, table).masked_fill(~candidate, -math.inf)               # (V, D)
+    # Among p's candidates that reach the best score (one, barring exact ties), take the first.
+    winner = (score == score.max(dim=1, keepdim=True).values).to(torch.uint8).argmax(dim=1)  # (V,)
+    return _take(src, table.gather(1, winner[:, None])[:, 0])
 
 
 def rotate_onto(u: Tensor, a: Tensor, b: Tensor) -> Tensor:
@@ -141,7 +219,7 @@ def ring_weights(r: Tensor, n_rings: int) -> Tensor:
     the mesh's scale; an edge between two rings splits between them and every row sums to 1.
 
     Args:
-        r: (E,) edge lengths, > 0.
+        r: (E,) edge lengths (any unit), > 0.
         n_rings: number of rings, >= 1 (1: every edge has weight 1).
 
     Returns:
@@ -183,47 +261,57 @@ def compute_gem_geometry(mesh: Mesh, *, n_rings: int = DEFAULT_N_RINGS) -> GemGe
                          f"no face); are the faces oriented consistently?")
     edge_index = mesh.edge_index.to(vertices.device)
     src, dst = edge_index                                              # (E,) each
-    _, gauge_x = tangent_frames(vertices, edge_index, normals)
+
+    in_edges = in_edge_table(edge_index[1], len(vertices))             # (V, D)
+    ref = reference_neighbours(mesh, in_edges)                         # (V,)
+    d_ref = _take(vertices, ref) - vertices                            # (V, 3)
+    tangent = d_ref - (d_ref * normals).sum(1, keepdim=True) * normals  # (V, 3)
+    short = tangent.norm(dim=1) <= MIN_TANGENT * d_ref.norm(dim=1)
+    if short.any():
+        i = int(short.nonzero()[0])
+        raise ValueError(f"vertex {i}: the edge to its reference neighbour {int(ref[i])} is "
+                         f"parallel to its normal, so it gives no tangent direction; is the mesh "
+                         f"degenerate there?")
+    gauge_x = F.normalize(tangent, dim=1)                              # (V, 3)
     gauge_y = torch.linalg.cross(normals, gauge_x, dim=1)              # (V, 3)
 
     # Log map at p: the edge q - p seen in p's tangent frame (its normal part drops out).
-    d = vertices[src] - vertices[dst]                                  # (E, 3)
-    theta_rad = torch.atan2((d * gauge_y[dst]).sum(1), (d * gauge_x[dst]).sum(1))  # (E,)
-    r = d.norm(dim=1)                                                  # (E,)
-    degree = torch.bincount(dst, minlength=len(vertices)).to(r)        # (V,)
-    local_mean_length = (torch.zeros_like(degree).index_add_(0, dst, r) / degree)[dst]  # (E,)
+    d = _take(vertices, src) - _take(vertices, dst)                    # (E, 3)
+    x_p, y_p, n_p, n_q = (_take(t, i) for t, i in ((gauge_x, dst), (gauge_y, dst), (normals, dst),
+                                                   (normals, src)))    # (E, 3) each
+    theta_rad = torch.atan2((d * y_p).sum(1), (d * x_p).sum(1))        # (E,)
+    edge_length = d.norm(dim=1)                                        # (E,)
+    degree = torch.bincount(dst, minlength=len(vertices)).to(edge_length)           # (V,)
+    local_mean = _take(torch.zeros_like(degree).index_add_(0, dst, edge_length) / degree, dst)  # (E,)
 
     # Transport: carry q's x-axis into p's tangent plane, then read its angle in p's gauge.
-    n_dot = (normals[src] * normals[dst]).sum(1)                       # (E,)
+    n_dot = (n_q * n_p).sum(1)                                         # (E,)
     if (n_dot <= MIN_NORMAL_DOT).any():
         e = int((n_dot <= MIN_NORMAL_DOT).nonzero()[0])
         raise ValueError(f"edge {int(src[e])} -> {int(dst[e])}: the vertex normals are nearly "
                          f"opposite (cos {float(n_dot[e]):.3f}), so parallel transport is not "
                          f"unique; are the faces oriented consistently?")
-    x_moved = rotate_onto(gauge_x[src], normals[src], normals[dst])    # (E, 3)
-    transport_rad = torch.atan2((x_moved * gauge_y[dst]).sum(1), (x_moved * gauge_x[dst]).sum(1))
+    x_moved = rotate_onto(_take(gauge_x, src), n_q, n_p)               # (E, 3)
+    transport_rad = torch.atan2((x_moved * y_p).sum(1), (x_moved * x_p).sum(1))  # (E,)
 
-    return GemGeometry(edge_index=edge_index, theta_rad=theta_rad, r=r,
-                       transport_rad=transport_rad, ring_w=ring_weights(r / local_mean_length, n_rings),
-                       normals=normals, gauge_x=gauge_x)
-
-
-# One entry per live mesh: a Mesh compares and hashes by identity, and the entry goes with it.
-_CACHE: weakref.WeakKeyDictionary[Mesh, dict[int, GemGeometry]] = weakref.WeakKeyDictionary()
+    geometry = GemGeometry(edge_index=edge_index, theta_rad=theta_rad, edge_length=edge_length,
+                           transport_rad=transport_rad,
+                           ring_w=ring_weights(edge_length / local_mean, n_rings),
+                           normals=normals, gauge_x=gauge_x)
+    geometry.__dict__["in_edges"] = in_edges  # the table `GemGeometry.in_edges` would build
+    return geometry
 
 
 def gem_geometry(mesh: Mesh, *, n_rings: int = DEFAULT_N_RINGS) -> GemGeometry:
-    """`compute_gem_geometry`, computed once per mesh object and number of rings.
+    """`compute_gem_geometry`, computed on first use and kept on the mesh (`Mesh.derived`).
 
     Treat the mesh as read-only (as `Mesh` asks): moved vertices need a new Mesh, for example
-    `dataclasses.replace(mesh, vertices=new_vertices)`, which gets its own geometry.
+    `dataclasses.replace(mesh, vertices=new_vertices)`, which computes its own geometry.
     """
     if not isinstance(mesh, Mesh):
         raise ValueError(f"mesh must be a wof_teach.priors.Mesh, got {type(mesh).__name__}")
-    per_mesh = _CACHE.setdefault(mesh, {})
-    if n_rings not in per_mesh:
-        per_mesh[n_rings] = compute_gem_geometry(mesh, n_rings=n_rings)
-    return per_mesh[n_rings]
+    return mesh.derived((GEOMETRY_KEY, n_rings),
+                        lambda m: compute_gem_geometry(m, n_rings=n_rings))
 
 
 def change_gauges(geometry: GemGeometry, g_rad: Tensor) -> GemGeometry:
@@ -239,3 +327,21 @@ def change_gauges(geometry: GemGeometry, g_rad: Tensor) -> GemGeometry:
     return dataclasses.replace(geometry, theta_rad=geometry.theta_rad - g_rad[dst],
                                transport_rad=geometry.transport_rad - g_rad[dst] + g_rad[src],
                                gauge_x=gauge_x)
+
+
+def _take(table: Tensor, index: Tensor) -> Tensor:
+    """table[index] for an int64 index of any shape: rows of `table` (index_select, which is
+    several times faster than advanced indexing on the CPU)."""
+    return table.index_select(0, index.flatten()).view(*index.shape, *table.shape[1:])
+
+
+def with_turned_gauges(mesh: Mesh, g_rad: Tensor, *, n_rings: int = DEFAULT_N_RINGS) -> Mesh:
+    """The same mesh, as a new Mesh object whose GEM geometry has every gauge turned by g_rad (V,).
+
+    Pass it to a GEM network in place of `mesh` (chapter "Gauge equivariance"): the network reads
+    `change_gauges(gem_geometry(mesh), g_rad)` and its scalar output should not change.
+    """
+    turned = change_gauges(gem_geometry(mesh, n_rings=n_rings), g_rad)
+    copy = dataclasses.replace(mesh)                       # same tensors, nothing kept yet
+    copy.derived((GEOMETRY_KEY, n_rings), lambda _: turned)
+    return copy

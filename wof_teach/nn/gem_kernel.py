@@ -27,7 +27,6 @@ solve (*): by Schur's lemma A on each order present on both sides, 2 min(M_in, M
 from __future__ import annotations
 
 import torch
-import torch.nn.functional as F
 from torch import Tensor
 
 
@@ -109,34 +108,70 @@ def _slot_tables(in_order: int, out_order: int) -> dict[str, Tensor]:
     }
 
 
-def _slot_values(x_src: Tensor, theta_rad: Tensor, transport_rad: Tensor,
-                 tables: dict[str, Tensor]) -> Tensor:
-    """v_s = R(f theta) C rho_m(g) z_m = R(f theta +- m g) C z_m for every edge, channel and slot.
+def slot_matrices(theta_rad: Tensor, transport_rad: Tensor, in_order: int,
+                  out_order: int) -> Tensor:
+    """The slot values of each unit input component: v_s = R(f theta +- m g) C z_m, edge by edge.
+
+    Slot s reads z_m = (x[cos m], sign * x[sin m]) of its input order m (z_0 = (x_0, 0); sign -1
+    where C = P) and turns it by the angle f theta + m g (- m g where conjugated: P R(m g) =
+    R(-m g) P, so transport turns a conjugated slot the other way). A unit input on z_m's first
+    entry gives the slot (cos, sin) of that angle, one on its second entry sign * (-sin, cos); so
+    the slots of any input x_q are sum_m x_q[m] * row[m] (transport included).
 
     Args:
-        x_src: (E, C, 2 M_in + 1) source features in the source's gauge.
         theta_rad, transport_rad: (E,) log-map angle and transport of each edge.
+        in_order, out_order: M_in, M_out.
 
     Returns:
-        (E, C, S, 2) slot vectors in the target's gauge.
+        (E, 2 M_in + 1, S, 2) in theta_rad's dtype: entry [e, m, s, i] = v_s[i] for unit x[m].
     """
-    x_pad = F.pad(x_src, (0, 1))                                              # (E, C, 2M_in + 2)
-    a = x_pad[..., tables["col_a"]]                                           # (E, C, S)
-    b = x_pad[..., tables["col_b"]] * tables["sign_b"]                        # (E, C, S)
-    turn = theta_rad[:, None] * tables["freq"] + transport_rad[:, None] * tables["transport"]
-    c, s = turn.cos()[:, None], turn.sin()[:, None]                           # (E, 1, S)
-    return torch.stack([a * c - b * s, a * s + b * c], dim=-1)                # (E, C, S, 2)
-
-
-def slot_matrices(theta_rad: Tensor, transport_rad: Tensor, in_order: int,
-                   out_order: int) -> Tensor:
-    """(E, 2 M_in + 1, S, 2): row m holds the slot values of unit input component m, so the slots
-    of any input x_q are sum_m x_q[m] row[m] (transport included)."""
     tables = {k: v.to(theta_rad) if v.is_floating_point() else v.to(theta_rad.device)
               for k, v in _slot_tables(in_order, out_order).items()}
-    n_in = n_components(in_order)
-    unit = torch.eye(n_in, dtype=theta_rad.dtype, device=theta_rad.device)
-    return _slot_values(unit.expand(len(theta_rad), n_in, n_in), theta_rad, transport_rad, tables)
+    n_edges, n_in, n_slots = theta_rad.shape[0], n_components(in_order), tables["freq"].shape[0]
+    turn = theta_rad[:, None] * tables["freq"] + transport_rad[:, None] * tables["transport"]  # (E, S)
+    c, s, sign = turn.cos(), turn.sin(), tables["sign_b"]
+    slot = torch.arange(n_slots, device=theta_rad.device)
+    out = theta_rad.new_zeros(n_edges, n_in + 1, n_slots, 2)  # row n_in: z_0's missing entry
+    out[:, tables["col_a"], slot, 0], out[:, tables["col_a"], slot, 1] = c, s
+    out[:, tables["col_b"], slot, 0], out[:, tables["col_b"], slot, 1] = -sign * s, sign * c
+    return out[:, :n_in]                                                  # (E, m, S, 2)
+
+
+def slot_groups(in_order: int, out_order: int) -> list[Tensor]:
+    """Per input order m = 0..M_in: (S_m,) int64 the slots that read z_m, in slot order.
+
+    e.g. M_in = M_out = 1: slots (m, n) = (0, 0), (1, 0), (0, 1), (1, 1), (1, 1)* -> [0, 2], [1, 3, 4].
+    """
+    orders = torch.tensor([m for m, _, _, _ in _slots(in_order, out_order)])
+    return [(orders == m).nonzero()[:, 0] for m in range(in_order + 1)]
+
+
+def slot_turns(theta_rad: Tensor, transport_rad: Tensor, in_order: int,
+               out_order: int) -> list[tuple[Tensor, Tensor]]:
+    """`slot_matrices` grouped by input order and without its zeros: what GEMConv.forward uses.
+
+    A slot of input order m > 0 turns the pair z = (x[cos m], sign * x[sin m]) by its angle
+    f theta + m g (- m g where conjugated), so the pair (x[cos m], x[sin m]) goes through
+    [[c, -sign s], [s, sign c]] (sign -1 where C = P); a slot of order 0 takes x_0 to (c, s) x_0.
+
+    Args:
+        theta_rad, transport_rad: (...) log-map angle and transport of some edges (any shape,
+            e.g. (D, V) for each vertex's in-edges).
+        in_order, out_order: M_in, M_out.
+
+    Returns:
+        per m = 0..M_in (slots as in `slot_groups`): the slot angle (S_m, ...) in radians and the
+        sign (S_m, 1, ..., 1), +1 or -1, in theta_rad's dtype.
+    """
+    tables = {k: v.to(theta_rad) if v.is_floating_point() else v.to(theta_rad.device)
+              for k, v in _slot_tables(in_order, out_order).items()}
+    groups = []
+    for slots in slot_groups(in_order, out_order):
+        per_slot = {k: tables[k][slots.to(theta_rad.device)].view(-1, *[1] * theta_rad.ndim)
+                    for k in ("freq", "transport", "sign_b")}                      # (S_m, 1, ...)
+        turn = per_slot["freq"] * theta_rad + per_slot["transport"] * transport_rad  # (S_m, ...)
+        groups.append((turn, per_slot["sign_b"]))
+    return groups
 
 
 def kernel_basis(theta_rad: Tensor, in_order: int, out_order: int) -> Tensor:

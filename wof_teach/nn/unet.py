@@ -14,7 +14,7 @@ features of that level (the skip connection) and runs blocks, up to the fine mes
 
 from __future__ import annotations
 
-import weakref
+import dataclasses
 from dataclasses import dataclass
 
 import torch
@@ -23,7 +23,7 @@ from torch import Tensor, nn
 from wof_teach.priors import Mesh
 
 from .gem import GEM_MAX_ORDER, GEM_N_SAMPLES, GEM_WIDTH, GEMResBlock
-from .gem_geometry import DEFAULT_N_RINGS, GemGeometry, change_gauges, gem_geometry
+from .gem_geometry import DEFAULT_N_RINGS, GemGeometry, change_gauges, compute_gem_geometry, gem_geometry
 from .pool import PoolGeometry, change_pool_gauges, pool, pool_geometry, unpool
 
 UNET_BLOCKS = (GEM_WIDTH, GEM_WIDTH)  # appendix A.3 "conv blocks [16, 16]" at every level
@@ -74,28 +74,44 @@ def change_multires_gauges(geometry: MultiresGeometry, g_rad: tuple[Tensor, ...]
         pools=tuple(change_pool_gauges(p, g_rad[k], g_rad[k + 1]) for k, p in enumerate(geometry.pools)))
 
 
+MULTIRES_KEY = "gem_multires"  # key of the levels' geometry kept on the fine Mesh
+
+
 def compute_multires_geometry(mesh: Mesh, levels: tuple[int, ...], *,
                               n_rings: int = DEFAULT_N_RINGS) -> MultiresGeometry:
-    """Geometries of `mesh.at_level(l)` for each l of `levels` (fine to coarse) and their pools."""
+    """Geometries of `mesh.at_level(l)` for each l of `levels` (fine to coarse) and their pools.
+
+    The fine level's geometry is the one kept on `mesh` (`gem_geometry`), shared with a GEM-CNN
+    on the same template; the coarse meshes are built here and only their geometries are kept.
+    """
     meshes = [mesh.at_level(level) for level in levels]
-    geometries = tuple(gem_geometry(m, n_rings=n_rings) for m in meshes)
+    geometries = tuple(gem_geometry(m, n_rings=n_rings) if m is mesh
+                       else compute_gem_geometry(m, n_rings=n_rings) for m in meshes)
     pools = tuple(pool_geometry(geometries[k], geometries[k + 1], meshes[k].hierarchy.parent(coarse))
                   for k, coarse in enumerate(levels[1:]))
-    # The coarse meshes die here, and with them their cache entries: keep only the geometries.
     return MultiresGeometry(levels=levels, geometries=geometries, pools=pools)
-
-
-# One entry per live mesh (identity), dropped with it.
-_CACHE: weakref.WeakKeyDictionary[Mesh, dict[tuple, MultiresGeometry]] = weakref.WeakKeyDictionary()
 
 
 def multires_geometry(mesh: Mesh, levels: tuple[int, ...], *,
                       n_rings: int = DEFAULT_N_RINGS) -> MultiresGeometry:
-    """`compute_multires_geometry`, once per mesh object, levels and number of rings."""
-    per_mesh = _CACHE.setdefault(mesh, {})
-    if (levels, n_rings) not in per_mesh:
-        per_mesh[(levels, n_rings)] = compute_multires_geometry(mesh, levels, n_rings=n_rings)
-    return per_mesh[(levels, n_rings)]
+    """`compute_multires_geometry`, computed on first use and kept on the mesh (`Mesh.derived`)."""
+    if not isinstance(mesh, Mesh):
+        raise ValueError(f"mesh must be a wof_teach.priors.Mesh, got {type(mesh).__name__}")
+    return mesh.derived((MULTIRES_KEY, tuple(levels), n_rings),
+                        lambda m: compute_multires_geometry(m, tuple(levels), n_rings=n_rings))
+
+
+def with_turned_multires_gauges(mesh: Mesh, levels: tuple[int, ...], g_rad: tuple[Tensor, ...], *,
+                                n_rings: int = DEFAULT_N_RINGS) -> Mesh:
+    """The same mesh, as a new Mesh object whose levels' gauges are turned by g_rad[k] (V_k,).
+
+    Pass it to a GEM-UNet with these `levels` in place of `mesh` (chapter "Multiresolution"): the
+    network reads `change_multires_gauges(multires_geometry(mesh, levels), g_rad)`.
+    """
+    turned = change_multires_gauges(multires_geometry(mesh, levels, n_rings=n_rings), g_rad)
+    copy = dataclasses.replace(mesh)                       # same tensors, nothing kept yet
+    copy.derived((MULTIRES_KEY, tuple(levels), n_rings), lambda _: turned)
+    return copy
 
 
 class GEMUNet(nn.Module):
@@ -113,8 +129,17 @@ class GEMUNet(nn.Module):
         levels: override the levels, fine to coarse (each in the prior's hierarchy).
         max_order, n_rings, n_samples: as GEMCNN.
 
+    Size: with 64 inputs and 1 output the defaults have 338,289 parameters against the paper's
+    326K (appendix A.3: "depth layers 3, conv blocks [16, 16]"). The paper does not say how a
+    decoder level takes its skip; we concatenate (so each decoder level's first block reads 32
+    channels and needs a GEMConv shortcut: 70,448 parameters where a 16-channel block has
+    28,192) and run one block at the coarsest level. Every way of dropping one of those choices
+    moves the count by 14K or more in one step, past 326K, so the 12K (3.7 %) the paper has fewer
+    cannot be placed; the orders, rings and samples are GEMCNN's.
+
     Shapes:
-        x (V, in_channels), mesh with V vertices and a hierarchy -> (V, out_channels).
+        x (V, in_channels), mesh with V vertices and a hierarchy -> (V, out_channels). The
+        levels' geometry is computed on the first call and kept on the mesh (`multires_geometry`).
     """
 
     def __init__(self, in_channels: int, out_channels: int, *, blocks: tuple[int, ...] = UNET_BLOCKS,
@@ -144,13 +169,16 @@ class GEMUNet(nn.Module):
                                      + [stack(2 * width, blocks, order, order) for _ in range(depth - 2)])
         self.head = nn.Linear(width, out_channels)
 
-    def geometry(self, mesh: Mesh) -> MultiresGeometry:
-        """The cached multiresolution geometry this network uses on `mesh`."""
-        levels = self.levels if self.levels is not None else unet_levels(mesh, self.depth)
-        return multires_geometry(mesh, levels, n_rings=self.n_rings)
+    def mesh_levels(self, mesh: Mesh) -> tuple[int, ...]:
+        """The levels this network runs at on `mesh`, fine to coarse."""
+        return self.levels if self.levels is not None else unet_levels(mesh, self.depth)
 
-    def forward(self, x: Tensor, mesh: Mesh | MultiresGeometry) -> Tensor:
-        geo = mesh if isinstance(mesh, MultiresGeometry) else self.geometry(mesh)
+    def geometry(self, mesh: Mesh) -> MultiresGeometry:
+        """The multiresolution geometry this network uses on `mesh` (kept on the mesh)."""
+        return multires_geometry(mesh, self.mesh_levels(mesh), n_rings=self.n_rings)
+
+    def forward(self, x: Tensor, mesh: Mesh) -> Tensor:
+        geo = self.geometry(mesh)
         n_fine = geo.geometries[0].n_vertices
         if x.ndim != 2 or x.shape != (n_fine, self.in_channels):
             raise ValueError(f"x must be (V, C) = ({n_fine}, {self.in_channels}): "

@@ -5,9 +5,10 @@ icosphere prior; faces are counter-clockwise seen from outside, so normals point
 
 from __future__ import annotations
 
+from collections.abc import Callable, Hashable
 from dataclasses import dataclass
 from functools import cached_property
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import torch
 import torch.nn.functional as F
@@ -30,8 +31,12 @@ def unique_edges(faces: Tensor) -> Tensor:
         (E, 2) int64 edges (i, j) with i < j, sorted lexicographically, so the same faces always
         give the same edge list.
     """
-    sides = faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)   # (3F, 2) sides ab, bc, ca of every face
-    return torch.unique(sides.sort(dim=1).values, dim=0)  # (E, 2)
+    sides = faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2).sort(dim=1).values  # (3F, 2) ab, bc, ca
+    # One int64 key per side, i * n + j, sorts like (i, j): a 1-D unique, many times faster than
+    # unique(dim=0). e.g. n = 4: side (1, 3) -> 7.
+    n = int(faces.max()) + 1 if faces.numel() else 1
+    keys = torch.unique(sides[:, 0] * n + sides[:, 1])                       # (E,) ascending
+    return torch.stack([keys // n, keys % n], dim=1)                           # (E, 2)
 
 
 @dataclass(frozen=True, eq=False)  # eq=False: fields are tensors, compare them yourself
@@ -39,9 +44,11 @@ class Mesh:
     """A triangle mesh with optional metadata from the prior that built it.
 
     Every per-vertex tensor (here and in the metadata) is indexed like `vertices`, so `permute`
-    relabels them all at once. Derived quantities (`edges`, normals) are computed on first use and
-    kept; treat them as read-only. For the same faces with new positions (a predicted surface), use
-    `dataclasses.replace(mesh, vertices=new_vertices)`.
+    relabels them all at once. Derived quantities (`edges`, normals, and what other modules keep
+    with `derived`, such as the GEM geometry) are computed on first use and kept on this object, as
+    PyTorch3D's Meshes keeps its derived data; treat them and the mesh as read-only. For the same
+    faces with new positions (a predicted surface), use `dataclasses.replace(mesh,
+    vertices=new_vertices)`: a new Mesh starts with nothing kept.
     """
 
     vertices: Tensor                   # (V, 3) float positions (world mm, or unit directions)
@@ -107,6 +114,18 @@ class Mesh:
         corner_face = self._face_cross.repeat_interleave(3, dim=0)  # (3F, 3) face f: rows 3f..3f+2
         summed = torch.zeros_like(self.vertices).index_add_(0, self.faces.reshape(-1), corner_face)
         return F.normalize(summed, dim=1)                           # (V, 3)
+
+    def derived(self, key: Hashable, compute: Callable[[Mesh], Any]) -> Any:
+        """`compute(self)`, computed on the first call with this `key` and kept on this mesh.
+
+        How modules above the priors keep what they derive from a template (e.g. the networks' GEM
+        geometry, under keys they own), so it is computed once per template however often a model
+        is called on it. Keys name the quantity and its options, e.g. ("gem_geometry", 2).
+        """
+        kept = self.__dict__.setdefault("_derived", {})  # frozen dataclass: not via setattr
+        if key not in kept:
+            kept[key] = compute(self)
+        return kept[key]
 
     def permute(self, perm: Tensor) -> Mesh:
         """Relabel the vertices: vertex i of the result is vertex perm[i] of this mesh.
