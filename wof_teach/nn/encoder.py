@@ -9,8 +9,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-SPHERE_BLOCKS = (8, 8, 16, 16, 32, 32, 64)      # appendix A.1: 256 samples at 0.5 mm, ~55K parameters
-TUBE_BLOCKS = (8, 8, 16)                         # appendix A.1: 32 samples at 0.2 mm, ~3K parameters
+SPHERE_BLOCKS = (8, 8, 16, 16, 32, 32, 64)      # appendix A.1: 256 samples at 0.5 mm; 56,168 parameters
+TUBE_BLOCKS = (8, 8, 16)                         # appendix A.1: 32 samples at 0.2 mm; 3,160 parameters
 KERNEL = 3
 
 
@@ -41,6 +41,14 @@ class RayBlock(nn.Module):
 class RayEncoder(nn.Module):
     """1D ResNet over each ray, then an average over what is left of the ray: one vector per ray.
 
+    Size: SPHERE_BLOCKS give 56,168 parameters, TUBE_BLOCKS 3,160; the paper reports 55K / 3K
+    (appendix A.1) and 55.2K / 3.11K (table B). Appendix A.1 fixes the blocks and their shape
+    (two convolutions, a stride-2 convolution, the downsampled input added); kernel 3, biases and
+    a 1x1 convolution on the skip where channels change are our choices. No variant of those
+    (biases dropped on any of the four convolutions, kernel 1 or 3 or none on the skip, kernel
+    1-3 on the stride-2 convolution) gives both 55.2K and 3.11K, so the 1.7 % is left as it is;
+    the multiply-accumulates agree with table B to 4 % (1.47G against 1.53G at icosphere 4).
+
     Args:
         blocks: output channels of each RayBlock; each halves the ray length.
             SPHERE_BLOCKS (256 samples -> 2) or TUBE_BLOCKS (32 samples -> 4).
@@ -64,7 +72,8 @@ class RayEncoder(nn.Module):
         return y.mean(dim=2)                               # (R, C)
 
     def receptive_field(self) -> int:
-        """How many input samples one output position depends on (samples)."""
+        """How many input samples one output position depends on (samples): 7 after one block,
+        2 * previous + 5 after each further one (763 for SPHERE_BLOCKS)."""
         field, jump = 1, 1
         for _ in self.blocks:
             for stride in (1, 1, 2):                       # conv1, conv2, down (kernel 3 each)

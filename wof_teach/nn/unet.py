@@ -130,12 +130,13 @@ class GEMUNet(nn.Module):
         max_order, n_rings, n_samples: as GEMCNN.
 
     Size: with 64 inputs and 1 output the defaults have 338,289 parameters against the paper's
-    326K (appendix A.3: "depth layers 3, conv blocks [16, 16]"). The paper does not say how a
-    decoder level takes its skip; we concatenate (so each decoder level's first block reads 32
-    channels and needs a GEMConv shortcut: 70,448 parameters where a 16-channel block has
-    28,192) and run one block at the coarsest level. Every way of dropping one of those choices
-    moves the count by 14K or more in one step, past 326K, so the 12K (3.7 %) the paper has fewer
-    cannot be placed; the orders, rings and samples are GEMCNN's.
+    326K (appendix A.3: "depth layers 3, conv blocks [16, 16]"; 3.7 % more). The paper does not
+    say how a decoder level takes its skip or what runs at the coarsest level; we concatenate
+    (so each decoder level's first block reads 32 channels and has a GEMConv shortcut: 70,448
+    parameters where a 16-channel block has 28,192) and run one block at the coarsest level.
+    Each nearby variant misses 326K by more (no coarsest block: 310,097; self-interaction
+    shortcuts in the decoder: 287,089; summed skips: 253,777), so we keep these choices; the
+    orders, rings and samples are GEMCNN's.
 
     Shapes:
         x (V, in_channels), mesh with V vertices and a hierarchy -> (V, out_channels). The
