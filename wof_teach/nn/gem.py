@@ -60,8 +60,8 @@ class GEMLinear(nn.Module):
 
 
 def slot_operator(geometry: GemGeometry, in_order: int, out_order: int, dtype: torch.dtype,
-                  device: torch.device) -> tuple[tuple[Tensor, Tensor], ...]:
-    """Per vertex p and input order m: which neighbour entries it reads, and how they feed its
+                  device: torch.device) -> tuple[Tensor, tuple[Tensor, ...]]:
+    """Per vertex p: which neighbour entries it reads, and per input order m how they feed its
     ring-weighted, averaged slots (`slot_turns`), laid out for one bmm.
 
     Entry [p, (r, s, i), (j, d)] of the order-m matrix = ring_w[e, r] / deg(p) * (how entry j of
@@ -71,29 +71,34 @@ def slot_operator(geometry: GemGeometry, in_order: int, out_order: int, dtype: t
     template.
 
     Returns:
-        per input order m = 0..M_in, a pair: rows (V, n_m, D) int64, which row of the order's
-        entries stacked entry by entry, (n_m (V + 1), C), to read: j (V + 1) + source of the
-        d-th in-edge (padding: the zero row V); and the matrix (V, R S_m 2, n_m D) in `dtype`
+        rows (V, 2 M_in + 1, D) int64: which row of the features stacked component by component,
+        ((2 M_in + 1) (V + 1), C), to read: k (V + 1) + source of the d-th in-edge for component
+        k (padding: the zero row V), so order m's entries j are components 2m - 1 + j (0 for
+        m = 0); and per input order m = 0..M_in the matrix (V, R S_m 2, n_m D) in `dtype`
         (n_0 = 1, n_m = 2).
     """
-    def compute(geo: GemGeometry) -> tuple[tuple[Tensor, Tensor], ...]:
+    def compute(geo: GemGeometry) -> tuple[Tensor, tuple[Tensor, ...]]:
         # Built with the vertices as the last (contiguous) axis, where elementwise work is fast,
         # and turned vertex-first once at the end.
         source, mean_w, theta_rad, transport_rad = geo.derived("gem_in_edge_tables", _in_edge_tables)
         out = []
         for m, (turn, sign) in enumerate(slot_turns(theta_rad, transport_rad, in_order, out_order)):
             # turn: (S_m, D, V)
-            w_cos, w_sin = mean_w * turn.cos(), mean_w * turn.sin()              # (R, S_m, D, V) each
-            # Entries (i, j) of [[c, -sign s], [s, sign c]], row-major; order 0 has column j = 0.
-            entries = [w_cos, w_sin] if m == 0 else [w_cos, -sign * w_sin, w_sin, sign * w_cos]
             n_j = 1 if m == 0 else 2
-            op = torch.stack(entries, dim=2).unflatten(2, (2, n_j))              # (R, S_m, 2, n_j, D, V)
-            op = op.permute(5, 0, 1, 2, 3, 4).flatten(4).flatten(1, 3)           # (V, R S_m 2, n_j D)
-            rows = (torch.arange(n_j, device=source.device)[None, :, None] * (geo.n_vertices + 1)
-                    + source[:, None])                                           # (V, n_j, D)
-            # e.g. V = 642, j = 1, source 7: row 643 + 7 = 650 (the sin m entry of vertex 7).
-            out.append((rows.to(device), op.to(dtype=dtype, device=device)))
-        return tuple(out)
+            # Entries (i, j) of [[c, -sign s], [s, sign c]]; order 0 has column j = 0 only.
+            op = mean_w.new_empty(mean_w.shape[0], turn.shape[0], 2, n_j, *turn.shape[1:])
+            torch.mul(mean_w, turn.cos(), out=op[:, :, 0, 0])                  # (R, S_m, D, V)
+            torch.mul(mean_w, turn.sin(), out=op[:, :, 1, 0])
+            if m > 0:
+                torch.mul(op[:, :, 1, 0], -sign, out=op[:, :, 0, 1])
+                torch.mul(op[:, :, 0, 0], sign, out=op[:, :, 1, 1])
+            # op: (R, S_m, 2, n_j, D, V), turned vertex-first for the bmm.
+            op = op.permute(5, 0, 1, 2, 3, 4).contiguous().flatten(4).flatten(1, 3)  # (V, R S_m 2, n_j D)
+            out.append(op.to(dtype=dtype, device=device))
+        component = torch.arange(n_components(in_order), device=source.device)
+        rows = component[None, :, None] * (geo.n_vertices + 1) + source[:, None]  # (V, 2M_in+1, D)
+        # e.g. V = 642, component 2 (sin 1), source 7: row 2 * 643 + 7 = 1293.
+        return rows.to(device), tuple(out)
     return geometry.derived(("gem_slot_operator", in_order, out_order, dtype, device), compute)
 
 
@@ -154,28 +159,29 @@ class GEMConv(nn.Module):
                              f"n_rings={self.n_rings}; compute it with gem_geometry(mesh, "
                              f"n_rings={self.n_rings})")
         # Transport x_q into p's gauge first (inside the slots), else y depends on the gauge.
-        ops = slot_operator(geometry, self.in_order, self.out_order, x.dtype, x.device)
+        rows, ops = slot_operator(geometry, self.in_order, self.out_order, x.dtype, x.device)
         n_vertices, n_channels, n_in = x.shape
-        x_t = torch.cat([x.transpose(0, 2), x.new_zeros(n_in, n_channels, 1)], dim=2)  # (m, C, V+1)
-        # Each input order's entries stacked, one row per vertex and entry: order 0 is component
-        # 0, order m components 2m-1 and 2m.
-        x_orders = [x_t[:1]] + [x_t[2 * m - 1:2 * m + 1] for m in range(1, self.in_order + 1)]
-        x_orders = [x_m.transpose(1, 2).flatten(0, 1) for x_m in x_orders]      # (n_m (V+1), C)
+        x_rows = torch.cat([x.permute(2, 0, 1), x.new_zeros(n_in, 1, n_channels)], dim=1)  # (m, V+1, C)
+        x_rows = x_rows.flatten(0, 1)                             # row k (V+1) + q: component k of q
         # r ring, b basis element, o/c out/in channel, s slot, i slot entry, k out component
         w = torch.einsum("rboc,bsik->rsicok", self.weight, self.route)  # (R, S, 2, C, C_out, k)
         w_orders = [w[:, slots].flatten(0, 3).flatten(1) for slots in self.groups]
         # w_orders[m]: (R S_m 2 C, C_out k), the weights of the slots that read order m.
+        n_degree = rows.shape[2]                                  # D
         # Vertex blocks keep every intermediate a few MB, so the cost stays linear in V (one
         # pass over 40K vertices at once spills the caches and pays for fresh pages).
         blocks = []
         for start in range(0, n_vertices, VERTEX_BLOCK):
             block = slice(start, start + VERTEX_BLOCK)
+            index = rows[block]                                                  # (B, m, D)
+            x_nbr = x_rows.index_select(0, index.flatten()).view(index.shape[0], -1, n_channels)
+            # x_nbr: (B, m D, C), each neighbour's components side by side, component-major.
             y_block = None
-            for x_m, (rows, op), w_m in zip(x_orders, ops, w_orders):
-                index = rows[block]                                              # (B, n_m, D)
-                x_nbr = x_m.index_select(0, index.flatten()).view(index.shape[0], -1, n_channels)
-                # x_nbr: (B, n_m D, C). slots[p, (r, s, i)] = sum over entries j, in-edges d.
-                slots = (op[block] @ x_nbr).flatten(1)                           # (B, R S_m 2 C)
+            for order, (op, w_m) in enumerate(zip(ops, w_orders)):
+                first, count = (0, 1) if order == 0 else (2 * order - 1, 2)      # its components
+                part = x_nbr[:, first * n_degree:(first + count) * n_degree]     # (B, n_m D, C)
+                # slots[p, (r, s, i)] = sum over entries j and in-edges d: one bmm.
+                slots = (op[block] @ part).flatten(1)                            # (B, R S_m 2 C)
                 y_block = slots @ w_m if y_block is None else y_block.addmm_(slots, w_m)
             blocks.append(y_block)                                               # (B, C_out k)
         y = torch.cat(blocks).unflatten(1, w.shape[-2:])                         # (V, C_out, k)
