@@ -118,3 +118,18 @@ def test_graph_models_reject_features_of_the_wrong_length():
     mesh = priors.icosphere(1)
     with pytest.raises(ValueError, match="V = 42 mesh vertices"):
         GAT(4, 1)(torch.zeros(10, 4), mesh)
+
+
+def test_the_position_channel_holds_each_samples_place_along_the_ray():
+    from wof_teach.nn import RayEncoder
+
+    encoder = RayEncoder(position=True)
+    seen = []
+    encoder.blocks[0].conv1.register_forward_hook(lambda module, args, out: seen.append(args[0]))
+    rays = torch.randn(3, 256)
+    encoder(rays)
+    assert seen[0].shape == (3, 2, 256)
+    torch.testing.assert_close(seen[0][:, 0], rays)
+    torch.testing.assert_close(seen[0][1, 1], torch.arange(1, 257, dtype=torch.float32) / 256)
+    # one more input channel for conv1 (8 outputs x kernel 3) and for the 1x1 skip (8 outputs)
+    assert sum(p.numel() for p in encoder.parameters()) == 56_168 + 8 * 3 + 8

@@ -204,7 +204,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="checkpoint file to write (atomically)")
     p.add_argument("--model", choices=["gat", "gem-cnn", "gem-unet"],
                    help="graph network (default: gem-unet for the pericardium, gem-cnn for the LV)")
-    p.add_argument("--encoder", choices=["conv", "mae", "mae-tuned"],
+    p.add_argument("--encoder", choices=["conv", "conv-pos", "mae", "mae-tuned"],
                    help="ray encoder: the 1D ResNet, the shipped MAE frozen, or fine-tuned (default mae)")
     p.add_argument("--level", type=int, default=3, help="icosphere level of the template (default 3 "
                                                          "= 642 rays on CPU; the paper uses 4)")

@@ -18,7 +18,8 @@ from wof_teach.nn import GAT, GEMCNN, GEMUNet, RayEncoder
 from wof_teach.priors import Mesh, icosphere
 
 GRAPHS = {"gat": GAT, "gem-cnn": GEMCNN, "gem-unet": GEMUNet}
-ENCODERS = ("conv", "mae", "mae-tuned")   # 1D ResNet trained with the net; the MAE frozen / fine-tuned
+# the 1D ResNet trained with the net (and with a ray-position channel); the MAE frozen / fine-tuned
+ENCODERS = ("conv", "conv-pos", "mae", "mae-tuned")
 
 
 class SphereModel(nn.Module):
@@ -67,8 +68,8 @@ def build_model(spec: ModelSpec, *, pretrained: mae.SphereMAE | None = None) -> 
             shipped checkpoint of spec.mae_config). Loading a checkpoint overwrites it anyway.
     """
     template = icosphere(spec.level)
-    if spec.encoder == "conv":
-        encoder: nn.Module = RayEncoder()
+    if spec.encoder in ("conv", "conv-pos"):
+        encoder: nn.Module = RayEncoder(position=spec.encoder == "conv-pos")
         width = encoder.out_channels
     else:
         source = pretrained if pretrained is not None else mae.load_pretrained(spec.mae_config)

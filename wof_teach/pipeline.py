@@ -106,7 +106,7 @@ def load_fitted(path: str | Path) -> FittedModel:
         config = FitConfig.from_record(record["config"])
     except (KeyError, TypeError, ValueError) as err:
         raise ValueError(f"{path}: a fit checkpoint with unreadable settings ({err})") from None
-    blank = None if spec.encoder == "conv" else mae.SphereMAE(mae.get_config(spec.mae_config))
+    blank = None if spec.encoder.startswith("conv") else mae.SphereMAE(mae.get_config(spec.mae_config))
     model = build_model(spec, pretrained=blank)
     model.load_state_dict(record["weights"])
     return FittedModel(model.to(_device()).eval(), task, config, record)

@@ -52,23 +52,32 @@ class RayEncoder(nn.Module):
     Args:
         blocks: output channels of each RayBlock; each halves the ray length.
             SPHERE_BLOCKS (256 samples -> 2) or TUBE_BLOCKS (32 samples -> 4).
+        position: add a second input channel holding each sample's place along the ray,
+            k / S for sample k (not in the paper). Convolutions and the final average are blind to
+            where along the ray a pattern sits, and a radius is exactly that; without the
+            channel the network can only read it off the zero padding at the ray's ends.
 
     Shapes:
         rays (R, S) -> embeddings (R, blocks[-1]).
     """
 
-    def __init__(self, blocks: tuple[int, ...] = SPHERE_BLOCKS) -> None:
+    def __init__(self, blocks: tuple[int, ...] = SPHERE_BLOCKS, *, position: bool = False) -> None:
         super().__init__()
         if not blocks:
             raise ValueError("blocks must name at least one block's channels")
-        channels = (1, *blocks)
+        self.position = position
+        channels = (2 if position else 1, *blocks)
         self.blocks = nn.Sequential(*(RayBlock(a, b) for a, b in zip(channels[:-1], channels[1:])))
         self.out_channels = blocks[-1]
 
     def forward(self, rays: Tensor) -> Tensor:
         if rays.ndim != 2:
             raise ValueError(f"rays must be (R, S), got shape {tuple(rays.shape)}")
-        y = self.blocks(rays[:, None, :])                  # (R, C, S / 2^n_blocks)
+        x = rays[:, None, :]                               # (R, 1, S)
+        if self.position:
+            place = torch.arange(1, rays.shape[1] + 1, dtype=rays.dtype, device=rays.device) / rays.shape[1]
+            x = torch.cat([x, place.expand(len(rays), 1, -1)], dim=1)   # (R, 2, S)
+        y = self.blocks(x)                                 # (R, C, S / 2^n_blocks)
         return y.mean(dim=2)                               # (R, C)
 
     def receptive_field(self) -> int:
