@@ -1,9 +1,10 @@
-"""Benchmark: `wof fit` (the default network for a task) and `wof predict` per subject, beside GAT.
+"""Benchmark: `wof fit` (the default network for a task) and `wof predict` per subject, beside another.
 
 Goals (issue "One-shot meshing, end to end"): the default fit of the pericardium at most 10
 minutes on 2 CPU cores; prediction at most 2 s per subject, every step counted (load the
 folder, cast the rays, run the network, build the meshes, voxelise the masks, write the files).
-The same figures for GAT + the 1D encoder are printed beside, measured in the same run. Fit
+The same figures for GAT + the 1D encoder (or, where that is the default, the paper's GEM-UNet +
+MAE) are printed beside, measured in the same run. Fit
 time is measured over --fit-steps steps and scaled to the full schedule (steps cost the same
 throughout: the views are drawn the same way at every step).
 
@@ -23,7 +24,7 @@ import torch
 from data_synth.cohort import write_subject
 from wof_teach import io, raycast, train
 from wof_teach.model import ModelSpec, build_model
-from wof_teach.pipeline import DEFAULT_LEVEL, DEFAULTS, MESHES_DIR
+from wof_teach.pipeline import DEFAULT_LEVEL, DEFAULTS, MESHES_DIR, default_config
 from wof_teach.priors import icosphere
 from wof_teach.surfaces import write_mesh
 from wof_teach.tasks import get_task
@@ -78,13 +79,15 @@ def main() -> None:
     tmp = Path(tempfile.mkdtemp(prefix="bench_oneshot_"))
     train_dir = write_subject(tmp / "train", "heart", 12)
     test_dir = write_subject(tmp / "test", "heart", 13)
-    full = train.paper_config(task, level=args.level)
-    config = train.paper_config(task, level=args.level, steps=args.fit_steps)
+    full = default_config(task, level=args.level)
+    config = default_config(task, level=args.level, steps=args.fit_steps)
     default = DEFAULTS[task.name]
     print(f"{task.name}, icosphere level {args.level}, {torch.get_num_threads()} threads, "
           f"{io.load_subject(test_dir).shape} voxels")
     print(f"{'network':>16} | fit min (full {full.steps} steps) | predict s: load rays network meshes masks write = total")
-    for graph, encoder in ((default.graph, default.encoder), ("gat", "conv")):
+    # beside the default: GAT + the 1D encoder, or (where that is the default) the paper's best
+    other = ("gat", "conv") if (default.graph, default.encoder) != ("gat", "conv") else ("gem-unet", "mae")
+    for graph, encoder in ((default.graph, default.encoder), other):
         torch.manual_seed(0)
         model = build_model(ModelSpec(graph, encoder, task.n_outputs, args.level))
         scan = train.training_scan(io.load_subject(train_dir), task)

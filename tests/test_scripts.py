@@ -34,4 +34,4 @@ def test_one_shot_folds_quick_writes_its_table(tmp_path):
 def test_bench_oneshot_prints_both_networks():
     out = run([str(ROOT / "bench" / "bench_oneshot.py"), "--fit-steps", "1", "--repeat", "1", "--level", "2", "--threads", "1"],
               cwd=ROOT / "bench")
-    assert "gem-unet+mae" in out and "gat+conv" in out and "goal 2" in out
+    assert "gat+conv" in out and "gem-unet+mae" in out and "goal 2" in out

@@ -34,7 +34,7 @@ import torch
 from data_synth.cohort import subject_seeds, write_subject
 from wof_teach import io, metrics, train
 from wof_teach.model import ModelSpec, build_model
-from wof_teach.pipeline import DEFAULT_LEVEL, DEFAULTS
+from wof_teach.pipeline import DEFAULT_LEVEL, DEFAULTS, default_config
 from wof_teach.priors import icosphere
 from wof_teach.tasks import get_task
 
@@ -107,7 +107,8 @@ def run_fold(task_name: str, model: str, train_dir: Path, test_dirs: list[Path],
     task = get_task(task_name)
     graph, encoder = model.split(":")
     spec = ModelSpec(graph, encoder, task.n_outputs, args.level)
-    config = train.paper_config(task, level=args.level, seed=seed, **({"steps": args.steps} if args.steps else {}))
+    config = default_config(task, level=args.level, seed=seed, steps=args.steps,
+                            intensity=None if args.intensity == "default" else args.intensity == "on")
     train_subject = io.load_subject(train_dir)
     torch.manual_seed(seed)
     net = build_model(spec)
@@ -166,7 +167,9 @@ def main() -> None:
     parser.add_argument("--models", nargs="+", help="graph:encoder, e.g. gem-unet:mae (default: the task's default)")
     parser.add_argument("--folds", type=int, default=5)
     parser.add_argument("--n-test", type=int, default=10)
-    parser.add_argument("--steps", type=int, help="optimiser steps (default: the paper's 280)")
+    parser.add_argument("--steps", type=int, help="optimiser steps (default: the task's, as wof fit)")
+    parser.add_argument("--intensity", choices=["default", "on", "off"], default="default",
+                        help="intensity draws (pipeline.INTENSITY_DRAWS): as wof fit, or forced")
     parser.add_argument("--level", type=int, default=DEFAULT_LEVEL)
     parser.add_argument("--spacing-mm", type=float, help="isotropic phantom spacing (default: the style's own)")
     parser.add_argument("--seed", type=int, default=0)

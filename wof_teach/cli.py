@@ -203,12 +203,15 @@ def build_parser() -> argparse.ArgumentParser:
                    help="annotated subject folders (the task's masks and landmark)")
     p.add_argument("--out", required=True, help="checkpoint file to write (atomically)")
     p.add_argument("--model", choices=["gat", "gem-cnn", "gem-unet"],
-                   help="graph network (default: gem-unet for the pericardium, gem-cnn for the LV)")
+                   help="graph network (default: gat for the pericardium, gem-cnn for the LV; "
+                        "see pipeline.DEFAULTS for the measurements behind them)")
     p.add_argument("--encoder", choices=["conv", "conv-pos", "mae", "mae-tuned"],
-                   help="ray encoder: the 1D ResNet, the shipped MAE frozen, or fine-tuned (default mae)")
+                   help="ray encoder: the 1D ResNet (conv-pos: with a ray-position channel), the "
+                        "shipped MAE frozen, or fine-tuned (default: conv for the pericardium, mae for the LV)")
     p.add_argument("--level", type=int, default=3, help="icosphere level of the template (default 3 "
                                                          "= 642 rays on CPU; the paper uses 4)")
-    p.add_argument("--steps", type=int, help="optimiser steps of 10 views (default 280, appendix A.3)")
+    p.add_argument("--steps", type=int, help="optimiser steps of 10 views (default: the task's; "
+                                              "appendix A.3 is 280)")
     p.add_argument("--seed", type=int, default=0, help="seed of the weights and of every view")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(run=fit)

@@ -16,11 +16,12 @@ from typing import Any, NamedTuple, Sequence
 import torch
 from tqdm.auto import tqdm
 
-from wof_teach import checkpoint, io, mae
+from wof_teach import checkpoint, io, mae, train
 from wof_teach.model import ModelSpec, SphereModel, build_model
 from wof_teach.priors import icosphere
 from wof_teach.surfaces import MESH_FORMATS, write_mesh
 from wof_teach.tasks import SphereTask, get_task
+from wof_teach.schedule import cycles_steps
 from wof_teach.train import FitConfig, fit, paper_config, predict, training_scan
 
 MESHES_DIR = "meshes"
@@ -30,14 +31,34 @@ DEFAULT_LEVEL = 3
 
 @dataclass(frozen=True)
 class FitDefaults:
-    """The network a task gets when the command names none."""
+    """What a task gets when the command names nothing: the network and how long it trains."""
 
     graph: str
     encoder: str
+    steps: int = train.PAPER_WARMUP + cycles_steps(train.PAPER_T0, train.PAPER_T_MULT, train.PAPER_CYCLES)
+    intensity: bool = False          # add INTENSITY_DRAWS to the paper's augmentation
 
 
-# The paper's best (GEM-UNet + MAE for the pericardium, GEM-CNN + MAE for the LV).
-DEFAULTS = {"pericardium": FitDefaults("gem-unet", "mae"), "lv-myo": FitDefaults("gem-cnn", "mae")}
+# Intensity draws (not in the paper): contrast gain 0.75-1.35 about 0 HU, offset +-30 HU, noise
+# up to 15 HU. Without them an LV fit on a scan with 360 HU blood put the endocardium ~25 mm
+# outside the wall on every ray of test scans with 470-480 HU blood (3 of 5 unseen phantoms).
+INTENSITY_DRAWS = dict(gain_range=(0.75, 1.35), offset_hu=30.0, noise_hu=15.0)
+
+# Measured on data_synth phantoms (one training scan, 5 unseen ones, level 3, appendix A.3; the
+# numbers are in the closing notes of issue 12 and results/): for the pericardium GAT + the 1D
+# encoder beat the paper's GEM-UNet + MAE (DSC 0.915 vs 0.862), so it is the default; for the LV
+# the paper's GEM-CNN + MAE, with the intensity draws.
+DEFAULTS = {"pericardium": FitDefaults("gat", "conv"),
+            "lv-myo": FitDefaults("gem-cnn", "mae", intensity=True)}
+
+
+def default_config(task: SphereTask, *, level: int = DEFAULT_LEVEL, seed: int = 0,
+                   steps: int | None = None, intensity: bool | None = None, **changes: Any) -> FitConfig:
+    """The FitConfig `wof fit` uses for `task`: appendix A.3 at `level`, with the task's defaults."""
+    defaults = DEFAULTS[task.name]
+    use_intensity = defaults.intensity if intensity is None else intensity
+    return paper_config(task, level=level, seed=seed, steps=steps or defaults.steps,
+                        **(INTENSITY_DRAWS if use_intensity else {}), **changes)
 
 
 class FitResult(NamedTuple):
@@ -65,7 +86,7 @@ def fit_checkpoint(task_name: str, train_paths: Sequence[str | Path], out: str |
     task = get_task(task_name)
     defaults = DEFAULTS[task.name]
     spec = ModelSpec(graph or defaults.graph, encoder or defaults.encoder, task.n_outputs, level)
-    config = paper_config(task, level=level, seed=seed, **({"steps": steps} if steps else {}), **config_changes)
+    config = default_config(task, level=level, seed=seed, steps=steps, **config_changes)
     out = _checked_output_file(out, "--out")
     if not train_paths:
         raise ValueError("--train: name at least one annotated subject folder")
