@@ -24,7 +24,7 @@ def test_one_shot_folds_quick_writes_its_table(tmp_path):
          "--threads", "1", "--cache", str(tmp_path / "cache"), "--out", str(out)])
     result = json.loads(out.read_text())
     assert result["commit"] and result["settings"]["steps"] == 2
-    fold = result["styles"]["lean"]["gem-cnn:mae"][0]
+    fold = result["styles"]["lean"]["gem-unet:mae"][0]
     assert set(fold["test"][0]) == {"lv_cavity", "lv_myocardium"}
     assert set(fold["trivial"][0]["lv_cavity"]) == {"dsc", "assd_mm", "hd95_mm"}
     table = out.with_suffix(".md").read_text()

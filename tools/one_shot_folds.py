@@ -10,7 +10,8 @@ scored against its reference masks: DSC, ASSD and HD95 (mm) per structure. Besid
   between the balls of the cavity and of cavity + myocardium;
 - the fit on its own training scan (a fit that cannot mesh the scan it saw will not mesh others).
 
-Results go to a JSON file (every subject's scores, the settings, the commit) and a Markdown table
+An empty predicted mask scores DSC 0 and, for ASSD and HD95, the image diagonal (the worst
+distance there is). Results go to a JSON file (every subject's scores, the settings, the commit) and a Markdown table
 beside it. Rerun it:
 
     .venv/bin/python tools/one_shot_folds.py --task pericardium --styles fatty lean
@@ -42,7 +43,7 @@ ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "results"
 TRAIN_COHORT_SEED = 12         # issue 12: subject_seeds(12, folds) are the training phantoms
 TEST_COHORT_SEED = 1212        # the unseen test phantoms
-QUICK = dict(folds=1, n_test=2, steps=2, level=1, spacing_mm=3.0)
+QUICK = dict(folds=1, n_test=2, steps=2, level=2, spacing_mm=3.0)   # level 2: the least a GEM-UNet takes
 
 
 def git_commit() -> str:
@@ -98,6 +99,10 @@ def scores(masks: dict[str, np.ndarray], subject: io.Subject) -> dict[str, dict[
     out = {}
     for structure, mask in masks.items():
         ref = subject.masks[structure]
+        if not mask.any():            # no surface: score the worst distance there is, the image diagonal
+            worst = float(np.linalg.norm(subject.affine[:3, :3] @ np.array(subject.shape)))
+            out[structure] = {"dsc": 0.0, "assd_mm": worst, "hd95_mm": worst}
+            continue
         d = metrics.surface_distances(mask, ref, subject.affine)
         out[structure] = {"dsc": metrics.dice(mask, ref), "assd_mm": d.assd_mm, "hd95_mm": d.hd95_mm}
     return out

@@ -203,7 +203,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="annotated subject folders (the task's masks and landmark)")
     p.add_argument("--out", required=True, help="checkpoint file to write (atomically)")
     p.add_argument("--model", choices=["gat", "gem-cnn", "gem-unet"],
-                   help="graph network (default: gat for the pericardium, gem-cnn for the LV; "
+                   help="graph network (default: gat for the pericardium, gem-unet for the LV; "
                         "see pipeline.DEFAULTS for the measurements behind them)")
     p.add_argument("--encoder", choices=["conv", "conv-pos", "mae", "mae-tuned"],
                    help="ray encoder: the 1D ResNet (conv-pos: with a ray-position channel), the "

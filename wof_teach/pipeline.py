@@ -45,11 +45,12 @@ class FitDefaults:
 INTENSITY_DRAWS = dict(gain_range=(0.75, 1.35), offset_hu=30.0, noise_hu=15.0)
 
 # Measured on data_synth phantoms (one training scan, 5 unseen ones, level 3, appendix A.3; the
-# numbers are in the closing notes of issue 12 and results/): for the pericardium GAT + the 1D
+# numbers are in results/ and the closing notes of issue 12): for the pericardium GAT + the 1D
 # encoder beat the paper's GEM-UNet + MAE (DSC 0.915 vs 0.862), so it is the default; for the LV
-# the paper's GEM-CNN + MAE, with the intensity draws.
+# GEM-UNet + MAE with the intensity draws (cavity 0.848, myocardium 0.660) beat the paper's
+# GEM-CNN + MAE with them (0.811, 0.617) and GAT + the 1D encoder, which did not learn (0.761, 0.470).
 DEFAULTS = {"pericardium": FitDefaults("gat", "conv"),
-            "lv-myo": FitDefaults("gem-cnn", "mae", intensity=True)}
+            "lv-myo": FitDefaults("gem-unet", "mae", intensity=True)}
 
 
 def default_config(task: SphereTask, *, level: int = DEFAULT_LEVEL, seed: int = 0,
