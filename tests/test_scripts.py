@@ -28,7 +28,7 @@ def test_one_shot_folds_quick_writes_its_table(tmp_path):
     assert set(fold["test"][0]) == {"lv_cavity", "lv_myocardium"}
     assert set(fold["trivial"][0]["lv_cavity"]) == {"dsc", "assd_mm", "hd95_mm"}
     table = out.with_suffix(".md").read_text()
-    assert "trivial ball" in table and "own training scan" in table
+    assert "trivial ball" in table and "own training scan" in table and "rays_inner_outside_outer total 0" in table
 
 
 def test_bench_oneshot_prints_both_networks():

@@ -121,15 +121,28 @@ def run_fold(task_name: str, model: str, train_dir: Path, test_dirs: list[Path],
     template = icosphere(args.level)
     t0 = time.perf_counter()
     own = scores(train.predict(net, task, train_subject, config, template=template).masks, train_subject)
-    tests, trivial = [], []
+    tests, trivial, checks = [], [], []
     for d in test_dirs:
         subject = io.load_subject(d)
-        tests.append(scores(train.predict(net, task, subject, config, template=template).masks, subject))
+        prediction = train.predict(net, task, subject, config, template=template)
+        tests.append(scores(prediction.masks, subject))
         trivial.append(scores(trivial_masks(task_name, train_subject, subject), subject))
+        checks.append(mesh_checks(prediction))
     return {"train": train_dir.name, "model": model, "seed": seed, "fit_seconds": log.seconds,
             "predict_seconds_per_subject": (time.perf_counter() - t0) / (len(test_dirs) + 1),
             "final_loss_mm": float(np.mean(log.losses[-10:])), "own_scan": own, "test": tests,
-            "trivial": trivial, "test_subjects": [d.name for d in test_dirs]}
+            "trivial": trivial, "mesh_checks": checks, "test_subjects": [d.name for d in test_dirs]}
+
+
+def mesh_checks(prediction: train.Prediction) -> dict[str, int]:
+    """Self-intersecting face pairs of every predicted surface (exact, libigl), and the rays on
+    which an inner surface lies outside the one around it (nested tasks)."""
+    out = {f"self_intersections_{name}": int(len(metrics.self_intersections(mesh).pairs))
+           for name, mesh in prediction.surfaces.items()}
+    radii = list(prediction.radii_mm.values())
+    if len(radii) == 2:
+        out["rays_inner_outside_outer"] = int((radii[0] > radii[1]).sum())
+    return out
 
 
 def summary(folds: list[dict], key: str) -> dict[str, dict[str, tuple[float, float]]]:
@@ -158,6 +171,10 @@ def markdown(result: dict) -> str:
                     cells = [f"{ms[m][0]:.3f} ({ms[m][1]:.3f})" if m == "dsc" else f"{ms[m][0]:.2f} ({ms[m][1]:.2f})"
                              for m in ("dsc", "assd_mm", "hd95_mm")]
                     lines.append(f"| {style} | {model} | {label} | {structure} | " + " | ".join(cells) + f" | {len(folds)} |")
+    checks = [c for by in result["styles"].values() for fs in by.values() for f in fs for c in f.get("mesh_checks", [])]
+    if checks:
+        lines += ["", "mesh checks over every test prediction: " + ", ".join(
+            f"{k} total {sum(c[k] for c in checks)}" for k in checks[0])]
     lines += ["", "mean (standard deviation over folds) of each fold's mean over its test phantoms; "
               "fit minutes per fold: " + ", ".join(
                   f"{m} {np.mean([f['fit_seconds'] for f in fs]) / 60:.1f}"
