@@ -31,6 +31,14 @@ SKIP = shutil.ignore_patterns(".ipynb_checkpoints", "__pycache__", "_build", "*.
 CELL_TIMEOUT_S = 600
 
 
+LIBRARY = "wof_teach"
+
+
+def _only_python(folder: str, names: list[str]) -> list[str]:
+    """shutil.copytree's ignore: keep sub-folders and .py files, skip everything else."""
+    return [n for n in names if n == "__pycache__" or not (n.endswith(".py") or (Path(folder) / n).is_dir())]
+
+
 def stage(src: Path, stage_dir: Path) -> list[Path]:
     """Copy the book sources to `stage_dir` with execution switched off in its _config.yml.
 
@@ -46,6 +54,8 @@ def stage(src: Path, stage_dir: Path) -> list[Path]:
         shutil.copy2(src / name, stage_dir / name)
     for name in BOOK_DIRS:
         shutil.copytree(src / name, stage_dir / name, ignore=SKIP)
+    # The library's Python sources, for the chapters' literalinclude (only .py: no stray pages).
+    shutil.copytree(src / LIBRARY, stage_dir / LIBRARY, ignore=_only_python)
 
     config_path = stage_dir / "_config.yml"
     config = yaml.safe_load(config_path.read_text())
