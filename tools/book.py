@@ -55,7 +55,8 @@ def stage(src: Path, stage_dir: Path) -> list[Path]:
     for name in BOOK_DIRS:
         shutil.copytree(src / name, stage_dir / name, ignore=SKIP)
     # The library's Python sources, for the chapters' literalinclude (only .py: no stray pages).
-    shutil.copytree(src / LIBRARY, stage_dir / LIBRARY, ignore=_only_python)
+    if (src / LIBRARY).is_dir():                      # a throwaway test book has none
+        shutil.copytree(src / LIBRARY, stage_dir / LIBRARY, ignore=_only_python)
 
     config_path = stage_dir / "_config.yml"
     config = yaml.safe_load(config_path.read_text())
