@@ -21,6 +21,7 @@ import torch
 from timing import median_ms
 
 from wof_teach import priors
+from wof_teach.augment import random_rotation
 from wof_teach.nn import GAT, GEMCNN, GEMConv, GEMUNet, gem_geometry
 from wof_teach.nn.gem import slot_operator
 from wof_teach.priors import Mesh
@@ -57,9 +58,7 @@ def gauge_change(seed: int) -> float:
     mesh, model = priors.icosphere(3), GEMCNN(IN_CHANNELS, 1)
     x = torch.randn(mesh.n_vertices, IN_CHANNELS, generator=generator)
     perm = torch.randperm(mesh.n_vertices, generator=generator)
-    q, r = torch.linalg.qr(torch.randn(3, 3, dtype=torch.float64, generator=generator))
-    rotation = q * torch.sign(torch.diagonal(r))
-    rotation = (rotation if torch.det(rotation) > 0 else -rotation).float()
+    rotation = random_rotation(generator).float()
     relabelled = mesh.permute(perm)
     moved = Mesh(relabelled.vertices @ rotation.T, relabelled.faces)
     with torch.no_grad():

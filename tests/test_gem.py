@@ -13,6 +13,7 @@ import torch
 from torch import Tensor
 
 from conftest import ATOL64, assert_close32, assert_close64
+from wof_teach.augment import random_rotation
 from wof_teach.nn.gem import GEM_N_SAMPLES, GEMCNN, GEMConv, GEMLinear, GEMResBlock, RegularNonlinearity
 from wof_teach.nn.gem_kernel import kernel_basis, n_components, rotate_features, self_interaction_basis
 from wof_teach.nn.gem_geometry import (GemGeometry, anticlockwise_next, change_gauges,
@@ -540,9 +541,7 @@ def relabel_rotation_change(seed: int) -> float:
     mesh, model = icosphere(3), GEMCNN(RAY_EMBEDDING, 1)
     x = torch.randn(mesh.n_vertices, RAY_EMBEDDING, generator=generator)
     perm = torch.randperm(mesh.n_vertices, generator=generator)
-    q, r = torch.linalg.qr(torch.randn(3, 3, dtype=torch.float64, generator=generator))
-    rotation = q * torch.sign(torch.diagonal(r))
-    rotation = (rotation if torch.det(rotation) > 0 else -rotation).float()
+    rotation = random_rotation(generator).float()
     relabelled = mesh.permute(perm)
     moved = Mesh(relabelled.vertices @ rotation.T, relabelled.faces)
     with torch.no_grad():
