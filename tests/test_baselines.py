@@ -92,3 +92,27 @@ def test_signed_volume_of_a_unit_tetrahedron():
 def test_empty_mask_is_a_clear_error():
     with pytest.raises(ValueError, match="mask is empty"):
         baselines.marching_cubes(np.zeros((4, 4, 4), bool), np.eye(4))
+
+
+# --- the trivial predictor -----------------------------------------------------------------------
+
+def test_equivalent_radius_of_a_box_on_an_anisotropic_rotated_grid_is_worked_by_hand():
+    # 1000 voxels of 0.5 x 1 x 2 mm = 1000 mm^3, whatever the rotation: r = (3000 / 4 pi)^(1/3)
+    affine = np.eye(4)
+    affine[:3, :3] = Rotation.from_euler("xyz", [30, -50, 70], degrees=True).as_matrix() @ np.diag([0.5, 1.0, 2.0])
+    mask = np.zeros((20, 20, 20), bool)
+    mask[2:12, 5:15, 8:18] = True
+    assert baselines.equivalent_radius_mm(mask, affine) == pytest.approx((3000 / (4 * np.pi)) ** (1 / 3), rel=1e-12)
+
+
+def test_ball_mask_holds_the_voxels_within_the_radius_in_world_mm():
+    affine = np.eye(4)
+    affine[:3, :3] = Rotation.from_euler("z", 40, degrees=True).as_matrix() @ np.diag([1.0, 1.0, 2.0])
+    affine[:3, 3] = [-10.0, 3.0, -20.0]
+    center, radius = affine[:3, :3] @ np.array([12.3, 11.8, 10.2]) + affine[:3, 3], 6.0   # inside the grid
+    mask = baselines.ball_mask(center, radius, affine, (25, 25, 20))
+    for ijk in [(0, 0, 0), (12, 5, 7), (24, 24, 19)] + [tuple(v) for v in np.argwhere(mask)[:5]]:
+        xyz = affine[:3, :3] @ np.array(ijk, float) + affine[:3, 3]
+        assert mask[ijk] == (np.linalg.norm(xyz - center) <= radius)
+    # the ball's volume: voxel count x 2 mm^3 close to 4/3 pi r^3 (within 5 %)
+    assert mask.sum() * 2.0 == pytest.approx(4 / 3 * np.pi * radius**3, rel=0.05)

@@ -252,3 +252,91 @@ def test_nearest_visible_checker_catches_the_farthest_ray():
 
     result = exercises.check_nearest_visible(farthest)
     assert not result and "closer to x" in result.hint
+
+
+# --- one-shot chapters: each checker names the plausible mistake -----------------------------------
+
+def _last_exit_first_fall(values, step):
+    v = np.asarray(values)
+    inside = v >= 0.5
+    if inside[-1]:
+        return (len(v) - 1) * step
+    falls = np.flatnonzero(inside[:-1] & ~inside[1:])
+    if not len(falls):
+        return 0.0
+    k = falls[0]
+    return (k + (v[k] - 0.5) / (v[k] - v[k + 1])) * step
+
+
+def test_last_exit_checker_accepts_the_reference_and_names_each_mistake():
+    assert exercises.check_last_exit(exercises._last_exit)
+    no_interpolation = exercises.check_last_exit(
+        lambda v, s: 0.0 if not (np.asarray(v) >= 0.5).any() else
+        (len(v) - 1) * s if v[-1] >= 0.5 else np.flatnonzero(np.asarray(v) >= 0.5)[-1] * s)
+    assert "last sample inside" in no_interpolation.hint and no_interpolation.hint.count("case '") == 3
+    first = exercises.check_last_exit(_last_exit_first_fall)
+    assert not first and "keep the last fall, not the first" in first.hint
+    no_clip = exercises.check_last_exit(lambda v, s: 0.0 if np.asarray(v)[-1] >= 0.5 else exercises._last_exit(v, s))
+    assert not no_clip and "clip it at its end" in no_clip.hint
+    length = exercises.check_last_exit(lambda v, s: len(v) * s if np.asarray(v)[-1] >= 0.5 else exercises._last_exit(v, s))
+    assert not length and "not S x step" in length.hint
+    missing_return = exercises.check_last_exit(lambda v, s: None)
+    assert missing_return.n_passed == 0 and "returned None" in missing_return.hint
+
+
+def test_equivalent_radius_checker_names_each_mistake():
+    from wof_teach.baselines import equivalent_radius_mm
+
+    assert exercises.check_equivalent_radius(equivalent_radius_mm)
+    counted = exercises.check_equivalent_radius(lambda m, a: (3 * m.sum() / (4 * np.pi)) ** (1 / 3))
+    assert not counted and counted.hint.count("you counted voxels") == 2
+    diagonal = exercises.check_equivalent_radius(
+        lambda m, a: (3 * m.sum() * abs(np.prod(np.diag(a)[:3])) / (4 * np.pi)) ** (1 / 3))
+    assert diagonal.n_passed == 2 and "diagonal of a turned affine" in diagonal.hint
+    cube = exercises.check_equivalent_radius(lambda m, a: (m.sum() * abs(np.linalg.det(a[:3, :3]))) ** (1 / 3))
+    assert not cube and "side of a cube" in cube.hint
+    diameter = exercises.check_equivalent_radius(lambda m, a: 2 * equivalent_radius_mm(m, a))
+    assert not diameter and "diameter" in diameter.hint
+
+
+def test_balanced_myo_loss_checker_names_each_mistake():
+    import torch
+
+    def balanced(t, r, m):
+        wall = r >= m
+        return ((t - r)[wall].abs().mean() if wall.any() else 0.0) + (t[~wall].mean() if (~wall).any() else 0.0)
+
+    assert exercises.check_balanced_myo_loss(balanced)
+    plain = exercises.check_balanced_myo_loss(lambda t, r, m: (t - r).abs().mean())
+    assert not plain and "plain mean absolute error" in plain.hint
+    no_valves = exercises.check_balanced_myo_loss(lambda t, r, m: (t - r)[r >= m].abs().mean())
+    assert not no_valves and "the valve rays are missing" in no_valves.hint
+    positive = exercises.check_balanced_myo_loss(
+        lambda t, r, m: (t - r)[r > 0].abs().mean() + (t[r <= 0].mean() if (r <= 0).any() else 0.0))
+    assert not positive and "not > 0" in positive.hint
+    nan = exercises.check_balanced_myo_loss(lambda t, r, m: (t - r)[r >= m].abs().mean() + t[r < m].mean())
+    assert nan.n_passed == 3 and "mean of nothing" in nan.hint
+    assert torch.is_tensor(balanced(torch.ones(2), torch.ones(2), 1.0))
+
+
+def test_nested_radii_checker_names_each_mistake():
+    import torch
+    from wof_teach.tasks.lv_myo import LVMyoTask
+
+    task = LVMyoTask()
+    assert exercises.check_nested_radii(lambda raw, m: torch.stack(list(task.radii_mm(raw).values()), 1))
+
+    def answer(raw, m, thickness=torch.abs, drop=True, clamp=True):
+        r_in = raw[:, 0].clamp(min=0) if clamp else raw[:, 0]
+        t = thickness(raw[:, 1])
+        t = torch.where(t >= m, t, torch.zeros_like(t)) if drop else t
+        return r_in, r_in + t
+
+    clamped = exercises.check_nested_radii(lambda r, m: answer(r, m, thickness=lambda x: x.clamp(min=0)))
+    assert not clamped and "clamping the thickness at 0" in clamped.hint
+    kept = exercises.check_nested_radii(lambda r, m: answer(r, m, drop=False))
+    assert not kept and "walls thinner than min_wall_mm are dropped" in kept.hint
+    unclamped = exercises.check_nested_radii(lambda r, m: answer(r, m, clamp=False))
+    assert not unclamped and "clamp the inner radius at 0" in unclamped.hint
+    thickness_only = exercises.check_nested_radii(lambda r, m: torch.stack([r[:, 0].clamp(min=0), r[:, 1].abs()], 1))
+    assert not thickness_only and "not the thickness" in thickness_only.hint

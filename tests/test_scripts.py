@@ -35,3 +35,17 @@ def test_bench_oneshot_prints_both_networks():
     out = run([str(ROOT / "bench" / "bench_oneshot.py"), "--fit-steps", "1", "--repeat", "1", "--level", "2", "--threads", "1"],
               cwd=ROOT / "bench")
     assert "gat+conv" in out and "gem-unet+mae" in out and "goal 2" in out
+
+
+def test_make_fit_checkpoints_quick_stores_its_unseen_scores_and_commit(tmp_path):
+    from wof_teach import checkpoint
+
+    run(["tools/make_fit_checkpoints.py", "--quick", "--tasks", "pericardium", "--threads", "1",
+         "--cache", str(tmp_path / "cache"), "--out-dir", str(tmp_path)])
+    record = checkpoint.read_checkpoint(tmp_path / "fit_pericardium.pt", "fit")
+    provenance = record["provenance"]
+    assert provenance["script"] == "tools/make_fit_checkpoints.py" and provenance["commit"]
+    assert provenance["settings"]["steps"] == 2 and set(provenance["unseen"]) == {"fatty", "lean"}
+    row = provenance["unseen"]["lean"][0]
+    assert set(row["model"]["pericardium"]) == {"dice", "assd_mm", "hd95_mm"}
+    assert 0.0 < row["trivial"]["pericardium"]["dice"] < 1.0

@@ -138,3 +138,19 @@ def test_pericardium_loss_is_the_mean_absolute_error():
     task = tasks.get_task("pericardium")
     loss = task.loss(torch.tensor([[1.0], [5.0]]), torch.tensor([[2.0], [2.0]]))
     assert float(loss) == pytest.approx((1 + 3) / 2)
+
+
+def test_trivial_predictors_are_balls_of_the_training_volumes_and_the_lv_shell_is_disjoint(lv_masks):
+    masks, affine = lv_masks
+    landmark = np.array([1.0, -2.0, 0.5])
+    lv = tasks.get_task("lv-myo").trivial_masks(masks, affine, landmark, affine, masks[CAVITY].shape)
+    assert not (lv[CAVITY] & lv[MYOCARDIUM]).any()
+    voxel = SPACING_MM**3
+    assert lv[CAVITY].sum() == pytest.approx(masks[CAVITY].sum(), rel=0.03)          # same volume
+    assert (lv[CAVITY] | lv[MYOCARDIUM]).sum() == pytest.approx((masks[CAVITY] | masks[MYOCARDIUM]).sum(), rel=0.03)
+    xyz, _ = ball_grid()
+    inside = xyz[lv[CAVITY]]
+    assert np.abs(inside.mean(0) - landmark).max() < SPACING_MM                      # centred on the landmark
+    peri = tasks.get_task("pericardium").trivial_masks({"pericardium": masks[CAVITY]}, affine, landmark, affine,
+                                                       masks[CAVITY].shape)
+    assert (peri["pericardium"] == lv[CAVITY]).all() and voxel > 0

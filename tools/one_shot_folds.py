@@ -34,6 +34,7 @@ import torch
 
 from data_synth.cohort import subject_seeds, write_subject
 from wof_teach import io, metrics, train
+from wof_teach.evaluate import score_masks
 from wof_teach.model import ModelSpec, build_model
 from wof_teach.pipeline import DEFAULT_LEVEL, DEFAULTS, default_config
 from wof_teach.priors import icosphere
@@ -69,43 +70,16 @@ def phantom_folders(cache: Path, style: str, cohort_seed: int, n: int, spacing_m
     return folders
 
 
-def equivalent_radius_mm(mask: np.ndarray, affine: np.ndarray) -> float:
-    """Radius of the ball with the mask's volume, mm."""
-    voxel_mm3 = abs(np.linalg.det(affine[:3, :3]))
-    return float((3 * mask.sum() * voxel_mm3 / (4 * np.pi)) ** (1 / 3))
-
-
-def ball_mask(subject: io.Subject, center_mm: np.ndarray, radius_mm: float) -> np.ndarray:
-    """(I, J, K) bool: voxel centres within radius_mm of center_mm (world mm)."""
-    ijk = np.stack(np.meshgrid(*[np.arange(n) for n in subject.shape], indexing="ij"), -1)
-    xyz = ijk @ subject.affine[:3, :3].T + subject.affine[:3, 3]
-    return np.linalg.norm(xyz - center_mm, axis=-1) <= radius_mm
-
-
-def trivial_masks(task_name: str, train_subject: io.Subject, subject: io.Subject) -> dict[str, np.ndarray]:
-    """The trivial predictor fitted on `train_subject`, placed at `subject`'s landmark."""
-    m, a = train_subject.masks, train_subject.affine
-    if task_name == "pericardium":
-        return {"pericardium": ball_mask(subject, subject.landmarks_mm["pericardium_center"],
-                                         equivalent_radius_mm(m["pericardium"], a))}
-    center = subject.landmarks_mm["lv_center"]
-    cavity = ball_mask(subject, center, equivalent_radius_mm(m["lv_cavity"], a))
-    heart = ball_mask(subject, center, equivalent_radius_mm(m["lv_cavity"] | m["lv_myocardium"], a))
-    return {"lv_cavity": cavity, "lv_myocardium": heart & ~cavity}
+def trivial_masks(task, train_subject: io.Subject, subject: io.Subject) -> dict[str, np.ndarray]:
+    """The task's trivial predictor fitted on `train_subject`, placed at `subject`'s landmark."""
+    return task.trivial_masks(train_subject.masks, train_subject.affine,
+                              subject.landmarks_mm[task.landmark], subject.affine, subject.shape)
 
 
 def scores(masks: dict[str, np.ndarray], subject: io.Subject) -> dict[str, dict[str, float]]:
     """Structure -> DSC, ASSD (mm), HD95 (mm) against the subject's reference masks."""
-    out = {}
-    for structure, mask in masks.items():
-        ref = subject.masks[structure]
-        if not mask.any():            # no surface: score the worst distance there is, the image diagonal
-            worst = float(np.linalg.norm(subject.affine[:3, :3] @ np.array(subject.shape)))
-            out[structure] = {"dsc": 0.0, "assd_mm": worst, "hd95_mm": worst}
-            continue
-        d = metrics.surface_distances(mask, ref, subject.affine)
-        out[structure] = {"dsc": metrics.dice(mask, ref), "assd_mm": d.assd_mm, "hd95_mm": d.hd95_mm}
-    return out
+    return {s: {"dsc": v["dice"], "assd_mm": v["assd_mm"], "hd95_mm": v["hd95_mm"]}
+            for s, v in score_masks(masks, subject.masks, subject.affine).items()}
 
 
 def run_fold(task_name: str, model: str, train_dir: Path, test_dirs: list[Path], args, seed: int) -> dict:
@@ -126,7 +100,7 @@ def run_fold(task_name: str, model: str, train_dir: Path, test_dirs: list[Path],
         subject = io.load_subject(d)
         prediction = train.predict(net, task, subject, config, template=template)
         tests.append(scores(prediction.masks, subject))
-        trivial.append(scores(trivial_masks(task_name, train_subject, subject), subject))
+        trivial.append(scores(trivial_masks(task, train_subject, subject), subject))
         checks.append(mesh_checks(prediction))
     return {"train": train_dir.name, "model": model, "seed": seed, "fit_seconds": log.seconds,
             "predict_seconds_per_subject": (time.perf_counter() - t0) / (len(test_dirs) + 1),

@@ -104,3 +104,24 @@ def remeshed_marching_cubes(mask: np.ndarray, affine: np.ndarray, n_vertices: in
     if signed_volume_mm3(vertices, faces) < 0:
         faces = faces[:, ::-1].copy()
     return vertices, faces
+
+
+# --- the trivial predictor: a ball of the training structure's volume around the landmark -------
+
+def equivalent_radius_mm(mask: np.ndarray, affine: np.ndarray) -> float:
+    """Radius (mm) of the ball with the volume of `mask` (I, J, K) bool on the grid of `affine`.
+
+    r = (3 V / (4 pi))^(1/3), V = voxel count x |det A| (the voxel volume, mm^3, of any affine).
+    """
+    voxel_mm3 = abs(float(np.linalg.det(np.asarray(affine, dtype=float)[:3, :3])))
+    return float((3.0 * np.count_nonzero(mask) * voxel_mm3 / (4.0 * np.pi)) ** (1.0 / 3.0))
+
+
+def ball_mask(center_mm: np.ndarray, radius_mm: float, affine: np.ndarray,
+              shape: tuple[int, int, int]) -> np.ndarray:
+    """(I, J, K) bool: the voxels whose centres lie within radius_mm of center_mm (3,), world mm."""
+    affine = np.asarray(affine, dtype=float)
+    axes = [np.arange(n, dtype=float) for n in shape]
+    ijk = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)                   # (I, J, K, 3)
+    xyz = ijk @ affine[:3, :3].T + affine[:3, 3]                                 # world mm
+    return np.linalg.norm(xyz - np.asarray(center_mm, dtype=float), axis=-1) <= radius_mm

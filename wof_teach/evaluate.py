@@ -43,6 +43,26 @@ class SubjectScores(NamedTuple):
     scores: tuple[StructureScore, ...]  # in io.STRUCTURES order
 
 
+def score_masks(masks: dict[str, np.ndarray], reference: dict[str, np.ndarray], affine: np.ndarray, *,
+                convention: str = "deepmind") -> dict[str, dict[str, float]]:
+    """Structure -> {"dice", "assd_mm", "hd95_mm"} of predicted masks against reference masks.
+
+    Both are (I, J, K) bool on the grid of `affine` (4, 4). An empty prediction of a non-empty
+    structure scores DSC 0 and, for ASSD and HD95, the image diagonal in mm (the worst distance
+    there is), so a fold mean never hides a missing surface.
+    """
+    out = {}
+    for structure, mask in masks.items():
+        ref = reference[structure]
+        if not mask.any() and ref.any():
+            worst = float(np.linalg.norm(np.asarray(affine)[:3, :3] @ np.array(mask.shape)))
+            out[structure] = {"dice": 0.0, "assd_mm": worst, "hd95_mm": worst}
+            continue
+        d = surface_distances(mask, ref, affine, convention=convention)
+        out[structure] = {"dice": dice(mask, ref), "assd_mm": d.assd_mm, "hd95_mm": d.hd95_mm}
+    return out
+
+
 def evaluate(pred: Path | str, ref: Path | str, *, convention: str = "deepmind") -> list[SubjectScores]:
     """Score one prediction folder against one subject, or a folder of them against a cohort.
 

@@ -24,7 +24,8 @@ class CheckResult:
         exercise: the function the reader writes, e.g. ``"ray_sphere_radius"``.
         n_passed: cases that gave the expected answer.
         n_cases: cases run.
-        hint: for the first failing case, what went wrong and a likely cause; "" when all pass.
+        hint: for every failing case, what went wrong and a likely cause (one line each);
+            "" when all pass.
     """
 
     exercise: str
@@ -43,7 +44,9 @@ class CheckResult:
 class Case(NamedTuple):
     """One checked call: ``view(fn(*args))`` must equal ``expected`` (numerically close).
 
-    `view` picks the part of the answer this case is about (default: all of it).
+    `view` picks the part of the answer this case is about (default: all of it). `known_wrong`
+    holds (answer, diagnosis) pairs of plausible mistakes: an answer equal to one of them gets that
+    diagnosis instead of the generic hint.
     """
 
     name: str
@@ -51,6 +54,7 @@ class Case(NamedTuple):
     expected: np.ndarray
     hint: str
     view: Callable[[Any], Any] | None = None
+    known_wrong: tuple[tuple[Any, str], ...] = ()
 
 
 def run_cases(exercise: str, fn: Callable[..., Any], cases: list[Case]) -> CheckResult:
@@ -58,24 +62,29 @@ def run_cases(exercise: str, fn: Callable[..., Any], cases: list[Case]) -> Check
 
     A stub that raises ``NotImplementedError`` is reported as not attempted, not as a crash.
     """
-    n_passed, hint = 0, ""
+    n_passed, problems = 0, []
     for case in cases:
         try:
             got = fn(*case.args)
-            if case.view is not None:
-                got = case.view(got)
+            if got is None:
+                problem = f"case '{case.name}': your function returned None; did it miss a `return`? {case.hint}"
+            else:
+                problem = _compare(case, case.view(got) if case.view is not None else got)
         except NotImplementedError:
             return CheckResult(exercise, 0, len(cases),
                                "not attempted yet: replace the `raise NotImplementedError` with your code")
         except Exception as err:  # the reader's code: report, don't crash the notebook
-            problem = f"case '{case.name}' raised {type(err).__name__}: {err}"
-        else:
-            problem = _compare(case, got)
+            problem = f"case '{case.name}' raised {type(err).__name__}: {err}. {case.hint}"
         if problem:
-            hint = hint or problem
+            problems.append(problem)
         else:
             n_passed += 1
-    return CheckResult(exercise, n_passed, len(cases), hint)
+    return CheckResult(exercise, n_passed, len(cases), "\n  ".join(problems))
+
+
+def _scalar(value: Any) -> Any:
+    """A reader's scalar answer as a 0-d array, None passed through (run_cases explains it)."""
+    return None if value is None else np.array(float(value))
 
 
 def _compare(case: Case, got: Any) -> str:
@@ -89,6 +98,10 @@ def _compare(case: Case, got: Any) -> str:
     if not np.all(np.isfinite(got)):
         return f"case '{case.name}': the answer contains NaN or inf. {case.hint}"
     if not np.allclose(got, expected, rtol=RTOL, atol=ATOL_MM):
+        for wrong, diagnosis in case.known_wrong:
+            wrong = np.asarray(wrong, dtype=float)
+            if wrong.shape == got.shape and np.allclose(got, wrong, rtol=RTOL, atol=ATOL_MM):
+                return f"case '{case.name}': {diagnosis}"
         worst = int(np.argmax(np.abs(got - expected).ravel()))
         return (f"case '{case.name}': expected {expected.ravel()[worst]:.4f}, "
                 f"got {got.ravel()[worst]:.4f} at element {worst}. {case.hint}")
@@ -430,3 +443,191 @@ def check_nearest_visible(fn: Callable[..., Any]) -> CheckResult:
              "gather the visible rays at the argmax."),
     ]
     return run_cases("nearest_visible", fn, cases)
+
+
+# --- One-shot pericardium: the target of a ray and the trivial predictor ----------------------------
+
+def _last_exit(values: np.ndarray, step_mm: float, level: float = 0.5) -> float:
+    """Where samples (S,) at t = 0, step, .. last fall through `level`, mm (raycast.exit_radii)."""
+    inside = np.asarray(values) >= level
+    if inside[-1]:
+        return (len(values) - 1) * step_mm
+    falls = np.flatnonzero(inside[:-1] & ~inside[1:])
+    if not len(falls):
+        return 0.0
+    k = falls[-1]
+    return float((k + (values[k] - level) / (values[k] - values[k + 1])) * step_mm)
+
+
+def check_last_exit(fn: Callable[..., Any]) -> CheckResult:
+    """Check ``fn(values (S,), step_mm) -> radius mm``: where a ray, sampled at t = 0, step, ..
+    (S - 1) step through a 0..1 mask, last leaves it (value falls below 0.5), linearly
+    interpolated; 0 when it is never inside, the ray's end (S - 1) step when still inside there."""
+    one = np.array([1.0, 1.0, 1.0, 0.75, 0.25, 0.0, 0.0])
+    twice = np.array([1.0, 1.0, 0.0, 0.0, 1.0, 1.0, 0.0, 0.0])
+    enters = np.array([0.0, 0.0, 1.0, 1.0, 0.6, 0.2])
+    never, still = np.zeros(5), np.ones(4)
+    first_fall = "keep the last fall, not the first: "
+    cases = [
+        Case("one crossing, 0.5 mm steps", (one, 0.5), np.array(1.75),
+             "The value falls from 0.75 (t = 1.5 mm) to 0.25 (t = 2.0 mm): 0.5 is crossed half-way, at 1.75 mm.",
+             known_wrong=((1.5, "1.5 mm is the last sample inside; the boundary lies between it and the next "
+                                "sample: interpolate to where the value crosses 0.5 (1.75 mm)."),
+                          (2.0, "2.0 mm is the first sample outside; interpolate between it and the sample "
+                                "before to where the value crosses 0.5 (1.75 mm)."))),
+        Case("leaves, comes back, leaves", (twice, 1.0), np.array(5.5),
+             "The ray leaves at 1.5 mm, re-enters and leaves for good at 5.5 mm; the target is where it "
+             "leaves for good.",
+             known_wrong=((5.0, "5 mm is the last sample inside; interpolate to where the value crosses 0.5."),
+                          (1.5, first_fall + "a seed moved by augmentation, or a sac that folds around the "
+                                "great vessels, is crossed more than once, and the surface is where the "
+                                "ray leaves the structure for good (5.5 mm)."),)),
+        Case("starts outside", (enters, 1.0), np.array(4.25),
+             "The seed is outside (values 0 at first); the ray enters at 2 mm and leaves between 0.6 "
+             "(4 mm) and 0.2 (5 mm): at 4.25 mm.",
+             known_wrong=((0.0, "a ray whose first sample is outside can still cross the structure later: "
+                                "look for the last fall over the whole ray, not only from t = 0."),
+                          (4.0, "4 mm is the last sample inside; interpolate to where the value crosses 0.5."),
+                          (1.5, "that is where the ray enters (0 -> 1 between 1 and 2 mm); the target is "
+                                "where it leaves."))),
+        Case("never inside", (never, 1.0), np.array(0.0),
+             "A ray that never enters the structure (a seed moved outside it, looking away) gets 0.",
+             known_wrong=((4.0, "a ray that never enters gets 0, not the ray's length."),)),
+        Case("still inside at the end", (still, 2.0), np.array(6.0),
+             "A ray that never leaves is clipped at its end: the last sample, t = (S - 1) x step = 6 mm.",
+             known_wrong=((0.0, "this ray is inside all the way: it has not left, so clip it at its end, "
+                                "(S - 1) x step = 6 mm, rather than calling it empty (0)."),
+                          (8.0, "the last sample is at (S - 1) x step = 6 mm (the first is at t = 0), "
+                                "not S x step = 8 mm."))),
+    ]
+    return run_cases("last_exit", lambda v, s: _scalar(fn(v, s)), cases)
+
+
+def check_equivalent_radius(fn: Callable[..., Any]) -> CheckResult:
+    """Check ``fn(mask (I, J, K) bool, affine (4, 4)) -> mm``: the radius of the ball with the
+    mask's volume, (3 V / (4 pi))^(1/3) with V in mm^3 (baselines.equivalent_radius_mm)."""
+    from wof_teach.baselines import equivalent_radius_mm
+
+    box = np.zeros((14, 14, 14), bool)
+    box[2:12, 2:12, 2:12] = True                                  # 1000 voxels
+    iso = np.eye(4)
+    aniso = np.diag([0.5, 1.0, 3.0, 1.0])                         # 1.5 mm^3 voxels
+    c, s = np.cos(0.6), np.sin(0.6)
+    turned = np.eye(4)
+    turned[:3, :3] = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]]) @ np.diag([0.5, 1.0, 3.0])
+    ball = lambda volume: (3 * volume / (4 * np.pi)) ** (1 / 3)
+    counted = "you counted voxels, not mm^3: multiply the count by the voxel volume |det A[:3, :3]|."
+    cases = [
+        Case("1000 voxels of 1 mm", (box, iso), np.array(ball(1000.0)),
+             "V = 1000 mm^3 and 4/3 pi r^3 = V gives r = (3 V / (4 pi))^(1/3) = 6.20 mm.",
+             known_wrong=((10.0, "10 mm is the cube root of V, the side of a cube of that volume; a ball "
+                                 "of volume V has r = (3 V / (4 pi))^(1/3)."),
+                          (2 * ball(1000.0), "that is the diameter; the radius is half of it."),
+                          (np.sqrt(3 * 1000 / (4 * np.pi)), "a volume needs the cube root, not the square root."))),
+        Case("anisotropic 0.5 x 1 x 3 mm voxels", (box, aniso), np.array(ball(1500.0)),
+             "Each voxel holds 0.5 x 1 x 3 = 1.5 mm^3, so V = 1500 mm^3.",
+             known_wrong=((ball(1000.0), counted),
+                          (ball(1000.0 * 1.5**3), "the mean spacing cubed (1.5^3 = 3.4 mm^3) is not the "
+                                                  "voxel volume of a 0.5 x 1 x 3 mm voxel (1.5 mm^3)."))),
+        Case("the same grid, turned", (box, turned), np.array(equivalent_radius_mm(box, turned)),
+             "Turning the grid changes no volume: the voxel volume is |det A[:3, :3]| = 1.5 mm^3.",
+             known_wrong=((ball(1000.0), counted),
+                          (ball(1000.0 * abs(np.prod(np.diag(turned)[:3]))),
+                           "the diagonal of a turned affine is not the voxel size: use |det A[:3, :3]| "
+                           "(or the lengths of its columns)."))),
+    ]
+    return run_cases("equivalent_radius", lambda m, a: _scalar(fn(m, a)), cases)
+
+
+# --- One-shot LV and myocardium: the balanced wall loss and two nested surfaces ----------------------
+
+def check_balanced_myo_loss(fn: Callable[..., Any]) -> CheckResult:
+    """Check ``fn(thickness (R,), reference (R,), min_wall_mm) -> scalar`` (mm): the mean error over
+    the rays whose reference wall is at least min_wall_mm thick, plus the mean predicted thickness
+    over the others (the valve rays), each 0 when it has no rays (tasks.lv_myo's L_myo)."""
+    import torch
+
+    from wof_teach.tasks.lv_myo import MIN_WALL_MM, LVMyoTask
+
+    def library(t: np.ndarray, ref: np.ndarray) -> float:          # the task's own L_myo (min wall MIN_WALL_MM)
+        t, ref = torch.as_tensor(t, dtype=torch.float64), torch.as_tensor(ref, dtype=torch.float64)
+        r_in = torch.full_like(ref, 20.0)
+        return float(LVMyoTask().loss_terms(torch.stack([r_in, t], 1), torch.stack([r_in, ref, r_in + ref], 1))[1])
+
+    pred, ref = np.array([2.0, 3.0, 4.0, 1.5]), np.array([2.0, 5.0, 4.0, 0.0])
+    thin_p, thin_r = np.array([1.0, 2.0]), np.array([0.5, 2.0])
+    rng = np.random.default_rng(9)
+    rand_p, rand_r = rng.uniform(0, 6, 12), np.where(rng.uniform(size=12) < 0.3, 0.0, rng.uniform(2, 8, 12))
+    as_torch = lambda *a: tuple(torch.as_tensor(x, dtype=torch.float64) if isinstance(x, np.ndarray) else x for x in a)
+    cases = [
+        Case("three wall rays, one valve ray", as_torch(pred, ref, 1.0), np.array(2 / 3 + 1.5),
+             "Wall rays 0-2 have errors 0, 2, 0 (mean 0.667 mm); the valve ray predicts a 1.5 mm wall "
+             "where there is none: L_myo = 0.667 + 1.5 = 2.167 mm.",
+             known_wrong=((0.875, "that is the plain mean absolute error over all four rays: the one valve "
+                                  "ray then weighs a quarter, and a network can ignore the valves. Average "
+                                  "the wall rays and the valve rays separately, then add."),
+                          (2 / 3, "the valve rays are missing: over rays with no wall (reference below "
+                                  "min_wall_mm) add the mean predicted thickness."),
+                          (1.5, "the wall rays are missing: add the mean |error| over the rays whose "
+                                "reference wall is at least min_wall_mm."))),
+        Case("a wall thinner than min_wall_mm", as_torch(thin_p, thin_r, 1.0), np.array(1.0),
+             "The 0.5 mm reference wall is below min_wall_mm = 1: it counts as a valve ray, whose error is "
+             "its predicted thickness (1 mm); the other ray is exact.",
+             known_wrong=((0.25, "a reference wall below min_wall_mm (here 0.5 mm < 1 mm) counts as 'no "
+                                 "myocardium': compare with >= min_wall_mm, not > 0."),)),
+        Case("no valve rays", as_torch(np.array([1.0, 2.0]), np.array([1.0, 3.0]), 1.0), np.array(0.5),
+             "Both rays cross the wall (errors 0 and 1): the valve term has no rays and adds 0, not the "
+             "mean of nothing (NaN)."),
+        Case("twelve random rays", as_torch(rand_p, rand_r, MIN_WALL_MM), np.array(library(rand_p, rand_r)),
+             "mean(|t - ref|[ref >= min_wall]) + mean(t[ref < min_wall]), each 0 without rays."),
+    ]
+    return run_cases("balanced_myo_loss", lambda t, r, m: _scalar(fn(t, r, m)), cases)
+
+
+def check_nested_radii(fn: Callable[..., Any]) -> CheckResult:
+    """Check ``fn(raw (R, 2), min_wall_mm) -> (R, 2)``: per ray the endocardial radius max(raw_0, 0)
+    and the epicardial radius r_in + |raw_1|, with walls thinner than min_wall_mm dropped to 0
+    (tasks.lv_myo.LVMyoTask.radii_mm)."""
+    import torch
+
+    from wof_teach.tasks.lv_myo import MIN_WALL_MM, LVMyoTask
+
+    one = lambda r_in, t: torch.tensor([[r_in, t]], dtype=torch.float64)
+    rng = torch.Generator().manual_seed(4)
+    raw = torch.cat([torch.rand(10, 1, generator=rng) * 30 - 3, torch.randn(10, 1, generator=rng) * 4], 1).double()
+    library = torch.stack(list(LVMyoTask().radii_mm(raw).values()), 1).numpy()
+    cases = [
+        Case("an ordinary ray", (one(20.0, 5.0), MIN_WALL_MM), np.array([[20.0, 25.0]]),
+             "Inner radius 20 mm and a 5 mm wall: the epicardium is at r_in + r_myo = 25 mm.",
+             known_wrong=((np.array([[20.0, 5.0]]), "the second column is the epicardial radius r_in + "
+                                                     "thickness, not the thickness."),
+                          (np.array([[25.0, 20.0]]), "the columns are swapped: endocardium first."))),
+        Case("a negative thickness output", (one(18.0, -4.0), MIN_WALL_MM), np.array([[18.0, 22.0]]),
+             "The thickness is |raw| = 4 mm, so the epicardium is at 22 mm.",
+             known_wrong=((np.array([[18.0, 18.0]]), "clamping the thickness at 0 turns -4 into no wall; the "
+                                                     "task keeps it non-negative with |raw|, so the output "
+                                                     "can cross 0 without the wall vanishing."),
+                          (np.array([[18.0, 14.0]]), "a negative raw thickness put the epicardium inside the "
+                                                     "endocardium; the thickness is |raw|."))),
+        Case("a negative inner radius", (one(-2.0, 3.0), MIN_WALL_MM), np.array([[0.0, 3.0]]),
+             "A radius is never negative: r_in = max(raw, 0) = 0, and the 3 mm wall starts there.",
+             known_wrong=((np.array([[-2.0, 1.0]]), "clamp the inner radius at 0 before adding the wall: a "
+                                                    "negative radius points the vertex backwards."),
+                          (np.array([[2.0, 5.0]]), "the inner radius is max(raw, 0), not |raw|: a seed on "
+                                                   "the cavity's edge gives 0, not a mirrored radius."))),
+        Case("a wall thinner than min_wall_mm", (one(25.0, 0.5), MIN_WALL_MM), np.array([[25.0, 25.0]]),
+             "A 0.5 mm wall is below min_wall_mm = 1: a valve ray, where the epicardium meets the "
+             "endocardium (no myocardium is drawn there).",
+             known_wrong=((np.array([[25.0, 25.5]]), "walls thinner than min_wall_mm are dropped (thickness 0): "
+                                                     "they are the valve rays."),)),
+        Case("ten random rays", (raw, MIN_WALL_MM), library,
+             "r_in = max(raw_0, 0); t = |raw_1|, set to 0 where below min_wall_mm; return [r_in, r_in + t]."),
+    ]
+
+    def as_array(r, m):
+        out = fn(r, m)
+        if isinstance(out, (tuple, list)):
+            out = torch.stack([torch.as_tensor(o, dtype=torch.float64) for o in out], 1)
+        return out
+
+    return run_cases("nested_radii", as_array, cases)

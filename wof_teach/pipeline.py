@@ -71,7 +71,7 @@ class FitResult(NamedTuple):
 def fit_checkpoint(task_name: str, train_paths: Sequence[str | Path], out: str | Path, *,
                    graph: str | None = None, encoder: str | None = None, level: int = DEFAULT_LEVEL,
                    steps: int | None = None, seed: int = 0, progress: bool = True,
-                   **config_changes: Any) -> FitResult:
+                   provenance: dict[str, Any] | None = None, **config_changes: Any) -> FitResult:
     """Fit task `task_name` on the annotated subject folders `train_paths`; write checkpoint `out`.
 
     Args:
@@ -82,6 +82,8 @@ def fit_checkpoint(task_name: str, train_paths: Sequence[str | Path], out: str |
         level: icosphere level of the template.
         steps: optimiser steps (default: the paper's 280).
         seed: initial weights and every augmented view.
+        provenance: plain values stored under the record's "provenance" (e.g. the script and
+            commit that made a shipped checkpoint).
         config_changes: any other FitConfig field.
     """
     task = get_task(task_name)
@@ -108,8 +110,20 @@ def fit_checkpoint(task_name: str, train_paths: Sequence[str | Path], out: str |
     record = {"format": checkpoint.FORMATS["fit"], "task": task.name, "model_spec": spec.to_record(),
               "config": config.to_record(), "weights": model.cpu().state_dict(),
               "training": {"subjects": [str(s.path) for s in subjects], "losses": log.losses,
-                           "seconds": log.seconds, "torch": str(torch.__version__)}}
+                           "seconds": log.seconds, "torch": str(torch.__version__)},
+              "provenance": dict(provenance or {})}
     return FitResult(checkpoint.save_checkpoint(record, out), log.losses, log.seconds)
+
+
+def shipped_fit(task_name: str) -> Path:
+    """The fitted checkpoint shipped for `task_name` (wof_teach/checkpoints/fit_<task>.pt), made by
+    tools/make_fit_checkpoints.py; its record's "provenance" says how it was made and measured."""
+    task = get_task(task_name)
+    path = mae.CHECKPOINT_DIR / f"fit_{task.name}.pt"
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no shipped checkpoint for task {task.name!r}; "
+                                "tools/make_fit_checkpoints.py makes it")
+    return path
 
 
 class FittedModel(NamedTuple):

@@ -367,14 +367,18 @@ def slice_viewer(image_hu: np.ndarray, spacing_mm: Any, masks: dict[str, np.ndar
 
 
 def mid_slices(image_hu: np.ndarray, spacing_mm: Any, masks: dict[str, np.ndarray] | None = None,
-               *, window_hu: float = 800.0, level_hu: float = 150.0, title: str = ""):
-    """A matplotlib figure of the three middle slices along the voxel axes, masks outlined.
+               *, window_hu: float = 800.0, level_hu: float = 150.0, title: str = "",
+               colors: dict[str, str] | None = None, at_ijk: Any = None):
+    """A matplotlib figure of three slices along the voxel axes (the middle ones), masks outlined.
 
     Args:
         image_hu: (I, J, K) HU.
         spacing_mm: (3,) voxel size, so each slice has its true aspect ratio.
-        masks: {structure: (I, J, K) bool}, drawn as coloured contours.
+        masks: {name: (I, J, K) bool}, drawn as coloured contours.
         window_hu, level_hu: grey-scale window.
+        colors: {name: matplotlib colour} for the contours (default: the structure colours).
+        at_ijk: (3,) voxel index the three slices pass through (default: the middle voxel), e.g.
+            a landmark's voxel.
 
     Returns:
         the matplotlib Figure (a notebook displays it).
@@ -384,9 +388,11 @@ def mid_slices(image_hu: np.ndarray, spacing_mm: Any, masks: dict[str, np.ndarra
     image_hu = _as_numpy(image_hu)
     spacing = np.ravel(spacing_mm).astype(float)
     masks = masks or {}
+    color = lambda name: (colors or {}).get(name) or MASK_COLORS.get(name, "#33cc33")
+    centre = [n // 2 for n in image_hu.shape] if at_ijk is None else [int(round(float(c))) for c in at_ijk]
     fig, axes = plt.subplots(1, 3, figsize=(13, 4.4))
     for a, ax in enumerate(axes):
-        mid = image_hu.shape[a] // 2
+        mid = min(max(centre[a], 0), image_hu.shape[a] - 1)
         dims = [d for d in range(3) if d != a]
         take = lambda vol: np.take(vol, mid, axis=a).T                  # rows = second remaining axis
         extent = (0, image_hu.shape[dims[0]] * spacing[dims[0]], 0, image_hu.shape[dims[1]] * spacing[dims[1]])
@@ -395,12 +401,12 @@ def mid_slices(image_hu: np.ndarray, spacing_mm: Any, masks: dict[str, np.ndarra
         for name, mask in masks.items():
             sl = take(_as_numpy(mask)).astype(float)
             if sl.any():
-                ax.contour(sl, levels=[0.5], colors=[MASK_COLORS.get(name, "#33cc33")], linewidths=1.0,
+                ax.contour(sl, levels=[0.5], colors=[color(name)], linewidths=1.0,
                            extent=extent, origin="lower")
-        ax.set_title(f"middle slice across voxel axis {'IJK'[a]}")
+        ax.set_title(f"slice {mid} across voxel axis {'IJK'[a]}")
         ax.set_xlabel(f"axis {'IJK'[dims[0]]} (mm)")
         ax.set_ylabel(f"axis {'IJK'[dims[1]]} (mm)")
-    handles = [plt.Line2D([], [], color=MASK_COLORS.get(n, "#33cc33"), label=n) for n in masks]
+    handles = [plt.Line2D([], [], color=color(n), label=n) for n in masks]
     if handles:
         fig.legend(handles=handles, loc="lower center", ncol=len(handles), frameon=False)
     if title:

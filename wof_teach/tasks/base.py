@@ -17,7 +17,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from wof_teach import raycast
+from wof_teach import baselines, raycast
 from wof_teach.augment import ViewRanges
 from wof_teach.priors import Mesh
 from wof_teach.surfaces import mesh_from_radii, voxelize
@@ -80,6 +80,17 @@ class SphereTask(ABC):
     @abstractmethod
     def masks_from_surfaces(self, surfaces: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         """Structure -> (I, J, K) bool mask from the voxelised surfaces (surface -> bool mask)."""
+
+    @abstractmethod
+    def trivial_masks(self, train_masks: dict[str, np.ndarray], train_affine: np.ndarray,
+                      landmark_mm: np.ndarray, affine: np.ndarray,
+                      shape: tuple[int, int, int]) -> dict[str, np.ndarray]:
+        """The trivial predictor fitted on one training scan, placed at a new scan's landmark.
+
+        Structure -> (I, J, K) bool on the new grid (`affine`, `shape`): balls of the training
+        structures' equivalent radii (baselines.equivalent_radius_mm) around `landmark_mm` (3,),
+        world mm. Every one-shot figure stands beside it.
+        """
 
     def surfaces(self, template: Mesh, origins: Tensor, directions: Tensor,
                  radii_mm: dict[str, Tensor]) -> dict[str, Mesh]:

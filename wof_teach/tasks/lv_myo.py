@@ -23,6 +23,7 @@ import torch
 from torch import Tensor
 
 from wof_teach.augment import ViewRanges
+from wof_teach.baselines import ball_mask, equivalent_radius_mm
 from wof_teach.tasks.base import MaskRays, SphereTask, mean_or_zero
 
 CAVITY, MYOCARDIUM = "lv_cavity", "lv_myocardium"
@@ -73,3 +74,13 @@ class LVMyoTask(SphereTask):
     def masks_from_surfaces(self, surfaces: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         endo, epi = surfaces[ENDOCARDIUM], surfaces[EPICARDIUM]
         return {CAVITY: endo, MYOCARDIUM: epi & ~endo}
+
+    def trivial_masks(self, train_masks: dict[str, np.ndarray], train_affine: np.ndarray,
+                      landmark_mm: np.ndarray, affine: np.ndarray,
+                      shape: tuple[int, int, int]) -> dict[str, np.ndarray]:
+        """A ball of the training cavity's volume, and the shell from it out to the ball of the
+        cavity + myocardium volume."""
+        r_cavity = equivalent_radius_mm(train_masks[CAVITY], train_affine)
+        r_heart = equivalent_radius_mm(train_masks[CAVITY] | train_masks[MYOCARDIUM], train_affine)
+        cavity = ball_mask(landmark_mm, r_cavity, affine, shape)
+        return {CAVITY: cavity, MYOCARDIUM: ball_mask(landmark_mm, r_heart, affine, shape) & ~cavity}

@@ -12,6 +12,7 @@ import numpy as np
 from torch import Tensor
 
 from wof_teach.augment import ViewRanges
+from wof_teach.baselines import ball_mask, equivalent_radius_mm
 from wof_teach.tasks.base import MaskRays, SphereTask
 
 PAPER_VIEWS = ViewRanges(shift_mm=40.0, scale_range=(0.7, 1.4))     # appendix A.3 (Pericardium)
@@ -45,6 +46,12 @@ class RadiusTask(SphereTask):
 
     def masks_from_surfaces(self, surfaces: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         return {self.structure: surfaces[self.structure]}
+
+    def trivial_masks(self, train_masks: dict[str, np.ndarray], train_affine: np.ndarray,
+                      landmark_mm: np.ndarray, affine: np.ndarray,
+                      shape: tuple[int, int, int]) -> dict[str, np.ndarray]:
+        radius = equivalent_radius_mm(train_masks[self.structure], train_affine)
+        return {self.structure: ball_mask(landmark_mm, radius, affine, shape)}
 
 
 class PericardiumTask(RadiusTask):
