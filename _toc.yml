@@ -16,6 +16,11 @@ parts:
   - caption: Pretraining
     chapters:
       - file: book/08_spherical_mae
+  - caption: One-shot meshing
+    chapters:
+      - file: book/09_measuring
+      - file: book/10_one_shot_pericardium
+      - file: book/11_one_shot_lv_myo
   - caption: For authors
     chapters:
       - file: book/CONTRIBUTING

@@ -116,3 +116,16 @@ def test_ball_mask_holds_the_voxels_within_the_radius_in_world_mm():
         assert mask[ijk] == (np.linalg.norm(xyz - center) <= radius)
     # the ball's volume: voxel count x 2 mm^3 close to 4/3 pi r^3 (within 5 %)
     assert mask.sum() * 2.0 == pytest.approx(4 / 3 * np.pi * radius**3, rel=0.05)
+
+
+def test_marching_cubes_in_voxel_space_is_the_same_mesh_and_free_of_self_intersections():
+    from wof_teach.metrics import self_intersections
+
+    affine = _rotated_anisotropic_affine()
+    mask, _ = _analytic_ball(affine)
+    world, faces = baselines.marching_cubes(mask, affine)
+    voxels, same_faces = baselines.marching_cubes(mask, affine, in_voxels=True)
+    np.testing.assert_array_equal(faces, same_faces)
+    np.testing.assert_allclose(voxels @ affine[:3, :3].T + affine[:3, 3], world, atol=1e-9)
+    mesh = Mesh(torch.as_tensor(voxels), torch.as_tensor(faces))
+    assert len(self_intersections(mesh).pairs) == 0

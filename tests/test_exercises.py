@@ -340,3 +340,42 @@ def test_nested_radii_checker_names_each_mistake():
     assert not unclamped and "clamp the inner radius at 0" in unclamped.hint
     thickness_only = exercises.check_nested_radii(lambda r, m: torch.stack([r[:, 0].clamp(min=0), r[:, 1].abs()], 1))
     assert not thickness_only and "not the thickness" in thickness_only.hint
+
+
+def test_dice_checker_names_each_mistake():
+    from wof_teach.metrics import dice
+
+    assert exercises.check_dice(dice)
+    iou = exercises.check_dice(lambda a, b: (a.astype(bool) & b.astype(bool)).sum() / max((a.astype(bool) | b.astype(bool)).sum(), 1))
+    assert not iou and "Jaccard" in iou.hint
+    no_two = exercises.check_dice(lambda a, b: (a.astype(bool) & b.astype(bool)).sum() / max(a.astype(bool).sum() + b.astype(bool).sum(), 1))
+    assert not no_two and "forgot the factor 2" in no_two.hint
+    empty_zero = exercises.check_dice(lambda a, b: 2 * (a.astype(bool) & b.astype(bool)).sum() / max(a.astype(bool).sum() + b.astype(bool).sum(), 1))
+    assert empty_zero.n_passed == 3 and "agree perfectly" in empty_zero.hint
+    values = exercises.check_dice(lambda a, b: 1.0 if not (a.any() or b.any()) else 2 * (a * b).sum() / (a.sum() + b.sum()))
+    assert not values and "summed the mask values" in values.hint
+
+
+def test_triangle_quality_checker_names_each_mistake():
+    import torch
+    from wof_teach.metrics import aspect_ratio, min_angle_deg
+    from wof_teach.metrics.quality import triangle_angles_rad
+    from wof_teach.priors import Mesh
+
+    def library(a, b, c, *, angle=lambda m: float(min_angle_deg(m)[0])):
+        mesh = Mesh(torch.tensor(np.array([a, b, c]), dtype=torch.float64), torch.tensor([[0, 1, 2]]))
+        return angle(mesh), float(aspect_ratio(mesh)[0])
+
+    assert exercises.check_triangle_quality(library)
+    radians = exercises.check_triangle_quality(lambda a, b, c: (np.radians(library(a, b, c)[0]), library(a, b, c)[1]))
+    assert not radians and radians.hint.count("in radians") == 2
+    largest = exercises.check_triangle_quality(
+        lambda a, b, c: library(a, b, c, angle=lambda m: float(torch.rad2deg(triangle_angles_rad(m).max()))))
+    assert not largest and "largest angle" in largest.hint
+
+    def side_ratio(a, b, c):
+        sides = [np.linalg.norm(b - a), np.linalg.norm(c - b), np.linalg.norm(a - c)]
+        return library(a, b, c)[0], max(sides) / min(sides)
+
+    ratio = exercises.check_triangle_quality(side_ratio)
+    assert not ratio and "longest / shortest side" in ratio.hint

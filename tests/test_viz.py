@@ -97,3 +97,32 @@ def test_show_rejects_nothing_to_draw():
     with pytest.raises(ValueError, match="at least one mesh"):
         viz.show()
 
+
+
+def test_triangle_widget_computes_the_library_quality_in_the_page(tmp_path):
+    """The drag widget's JavaScript `quality` (run by node) equals metrics.quality on random triangles."""
+    import json
+    import shutil
+    import subprocess
+
+    import torch
+
+    from wof_teach.metrics import aspect_ratio, min_angle_deg, scaled_jacobian
+    from wof_teach.priors import Mesh
+
+    node = shutil.which("node")
+    if node is None:
+        pytest.skip("node is not installed (make book installs npm, which brings it)")
+    rng = np.random.default_rng(3)
+    triangles = rng.uniform(0, 300, (20, 3, 2))
+    script = tmp_path / "check.mjs"
+    script.write_text(f"import {{ quality }} from {json.dumps((viz.JS_DIR / 'triangle_quality.js').as_uri())};\n"
+                      f"console.log(JSON.stringify({json.dumps(triangles.tolist())}.map(quality)));\n")
+    got = json.loads(subprocess.run([node, str(script)], capture_output=True, text=True, check=True).stdout)
+    vertices = torch.tensor(np.concatenate([triangles, np.zeros((20, 3, 1))], 2).reshape(-1, 3), dtype=torch.float64)
+    mesh = Mesh(vertices, torch.arange(60).reshape(20, 3))
+    np.testing.assert_allclose([g["minAngleDeg"] for g in got], min_angle_deg(mesh).numpy(), rtol=1e-9)
+    np.testing.assert_allclose([g["aspectRatio"] for g in got], aspect_ratio(mesh).numpy(), rtol=1e-9)
+    np.testing.assert_allclose([g["scaledJacobian"] for g in got], scaled_jacobian(mesh).numpy(), rtol=1e-9)
+    widget = viz.triangle_quality()
+    assert len(widget.corners) == 3 and "export function quality" in widget._esm

@@ -132,10 +132,10 @@ def summary(folds: list[dict], key: str) -> dict[str, dict[str, tuple[float, flo
 
 
 def markdown(result: dict) -> str:
-    lines = [f"# One-shot {result['task']}: {result['settings']['folds']} folds x "
+    lines = [f"# One-shot {result['task']}: one training phantom per fold, "
              f"{result['settings']['n_test']} unseen phantoms", "",
-             f"commit `{result['commit']}`, {result['date']}, {result['machine']}", "",
-             f"settings: `{json.dumps(result['settings'])}`", "",
+             *[f"run {i}: commit `{r['commit']}`, {r['date']}, {r['machine']}; rows {', '.join(r.get('rows', []))}; "
+               f"settings `{json.dumps(r['settings'])}`" for i, r in enumerate(result.get("runs", [result]))], "",
              "| style | model | rows | structure | DSC | ASSD mm | HD95 mm | folds |",
              "|---|---|---|---|---|---|---|---|"]
     for style, by_model in result["styles"].items():
@@ -172,6 +172,9 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--cache", type=Path, default=Path(tempfile.gettempdir()) / "wof_fold_phantoms")
     parser.add_argument("--out", type=Path, help="JSON to write (default results/one_shot_<task>.json)")
+    parser.add_argument("--merge", action="store_true",
+                        help="add this run's styles x models to the existing JSON (each run keeps its commit "
+                             "and settings under 'runs') instead of replacing it")
     parser.add_argument("--quick", action="store_true", help="a tiny run that only checks the script works")
     args = parser.parse_args()
     if args.quick:
@@ -181,18 +184,29 @@ def main() -> None:
     defaults = DEFAULTS[args.task]
     models = args.models or [f"{defaults.graph}:{defaults.encoder}"]
     out = args.out or (RESULTS / f"one_shot_{args.task}{'_quick' if args.quick else ''}.json")
-    result = {"task": args.task, "commit": git_commit(), "date": time.strftime("%Y-%m-%d %H:%M"),
-              "machine": f"{platform.machine()}, {torch.get_num_threads()} torch threads",
-              "settings": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()},
-              "styles": {}}
+    run = {"commit": git_commit(), "date": time.strftime("%Y-%m-%d %H:%M"),
+           "machine": f"{platform.machine()}, {torch.get_num_threads()} torch threads",
+           "settings": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()},
+           "rows": [f"{style} {model}" for style in args.styles for model in models]}
+    if args.merge and out.exists():
+        result = json.loads(out.read_text())
+        if result.get("task") != args.task:
+            raise SystemExit(f"--merge: {out} holds task {result.get('task')!r}, not {args.task!r}")
+        result.setdefault("runs", [{k: result[k] for k in ("commit", "date", "machine", "settings")}])
+        result["runs"].append(run)
+    else:
+        result = {"task": args.task, **{k: run[k] for k in ("commit", "date", "machine", "settings")},
+                  "runs": [run], "styles": {}}
     for style in args.styles:
         train_dirs = phantom_folders(args.cache, style, TRAIN_COHORT_SEED, args.folds, args.spacing_mm)
         test_dirs = phantom_folders(args.cache, style, TEST_COHORT_SEED, args.n_test, args.spacing_mm)
-        result["styles"][style] = {}
+        result["styles"].setdefault(style, {})
         for model in models:
             folds = []
             for i, train_dir in enumerate(train_dirs):
-                folds.append(run_fold(args.task, model, train_dir, test_dirs, args, args.seed + i))
+                folds.append({**run_fold(args.task, model, train_dir, test_dirs, args, args.seed + i),
+                              "commit": run["commit"], "steps": args.steps, "level": args.level,
+                              "intensity": args.intensity})
                 result["styles"][style][model] = folds
                 out.parent.mkdir(parents=True, exist_ok=True)
                 out.write_text(json.dumps(result, indent=1) + "\n")           # after every fold

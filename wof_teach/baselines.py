@@ -25,7 +25,8 @@ REMESH_ROUNDS = 3             # edge-length corrections to reach the vertex coun
 VERTEX_COUNT_RTOL = 0.05      # accept a remeshed count within 5 % of the target
 
 
-def marching_cubes(mask: np.ndarray, affine: np.ndarray, level: float = MASK_LEVEL) -> tuple[np.ndarray, np.ndarray]:
+def marching_cubes(mask: np.ndarray, affine: np.ndarray, level: float = MASK_LEVEL, *,
+                   in_voxels: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """The surface of a binary mask as a closed, outward-oriented triangle mesh in world mm.
 
     The mask is padded by one empty voxel on every side, so a structure touching the image
@@ -35,6 +36,12 @@ def marching_cubes(mask: np.ndarray, affine: np.ndarray, level: float = MASK_LEV
         mask: (I, J, K) bool or 0/1, True = inside.
         affine: (4, 4) voxel index -> world mm.
         level: iso-value between 0 and 1 (0.5: the surface halfway between voxel centres).
+        in_voxels: return vertices in voxel index coordinates instead of world mm (same faces).
+            On a 0/1 mask marching cubes puts many faces exactly against each other (at
+            half-voxel positions); in index space exact predicates see them touch, while the
+            rounding of the affine map can make them appear to cross by 1e-15 mm. A non-singular
+            affine map preserves whether two triangles intersect, so count self-intersections
+            of marching-cubes meshes here.
 
     Returns:
         vertices (V, 3) world mm and faces (F, 3) int64 with normals pointing out of the mask.
@@ -51,7 +58,7 @@ def marching_cubes(mask: np.ndarray, affine: np.ndarray, level: float = MASK_LEV
     faces = faces.astype(np.int64)
     if signed_volume_mm3(vertices, faces) < 0:                               # affine or skimage flipped it
         faces = faces[:, ::-1].copy()
-    return vertices, faces
+    return (np.ascontiguousarray(verts_vox, dtype=np.float64) if in_voxels else vertices), faces
 
 
 def signed_volume_mm3(vertices: np.ndarray, faces: np.ndarray) -> float:

@@ -474,6 +474,28 @@ class ImageSlider(anywidget.AnyWidget):
     index = traitlets.Int(0).tag(sync=True)
 
 
+JS_DIR = Path(__file__).with_name("js")      # the widgets' JavaScript, one file each
+
+
+class TriangleQuality(anywidget.AnyWidget):
+    """One triangle whose corners the reader drags (in the page, no kernel needed), with its
+    minimum angle, Verdict aspect ratio and scaled Jacobian read out as it moves.
+
+    The page computes them with the definitions of wof_teach.metrics.quality (tests/test_viz.py
+    runs the page's function beside the library). `corners` holds the three (x, y) corners in
+    pixels of the 360 x 260 drawing, updated when a drag ends.
+    """
+
+    _esm = JS_DIR / "triangle_quality.js"
+    corners = traitlets.List(traitlets.List(traitlets.Float())).tag(sync=True)
+
+
+def triangle_quality(corners: Any = ((60.0, 210.0), (300.0, 210.0), (170.0, 40.0))) -> TriangleQuality:
+    """A :class:`TriangleQuality` widget starting from `corners` (3, 2), pixels (y down)."""
+    corners = [[float(x), float(y)] for x, y in np.asarray(corners, dtype=float).reshape(3, 2)]
+    return TriangleQuality(corners=corners)
+
+
 def image_slider(pictures: dict[str, Any], *, name: str = "", start: int = 0) -> ImageSlider:
     """A slider over pictures: {label: plotter, StaticView or PNG bytes}, shown in that order."""
     pngs = []
