@@ -49,3 +49,16 @@ def test_make_fit_checkpoints_quick_stores_its_unseen_scores_and_commit(tmp_path
     row = provenance["unseen"]["lean"][0]
     assert set(row["model"]["pericardium"]) == {"dice", "assd_mm", "hd95_mm"}
     assert 0.0 < row["trivial"]["pericardium"]["dice"] < 1.0
+
+
+def test_mesh_quality_table_quick_puts_every_row_beside_the_paper(tmp_path):
+    out = tmp_path / "quality.json"
+    run(["tools/mesh_quality_table.py", "--quick", "--threads", "1", "--cache", str(tmp_path / "cache"),
+         "--out", str(out)])
+    result = json.loads(out.read_text())
+    assert result["commit"] and set(result["rows"]) == {"pericardium", "lv_myocardium"}
+    assert {"MC", "MC + R", "template", "proposed"} <= set(result["rows"]["pericardium"])
+    pairs = result["columns"].index("self_intersecting_pairs")
+    assert result["rows"]["pericardium"]["proposed"][pairs][0] == 0          # a star-shaped mesh cannot cut itself
+    table = out.with_suffix(".md").read_text()
+    assert "*paper: MC + R*" in table and "proposed (epicardium)" in table
