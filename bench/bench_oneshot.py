@@ -22,7 +22,7 @@ import numpy as np
 import torch
 
 from data_synth.cohort import write_subject
-from wof_teach import io, raycast, train
+from wof_teach import io, train
 from wof_teach.model import ModelSpec, build_model
 from wof_teach.pipeline import DEFAULT_LEVEL, DEFAULTS, MESHES_DIR, default_config
 from wof_teach.priors import icosphere
@@ -39,18 +39,13 @@ def predict_steps_s(model, task, subject_dir: Path, config, template, out: Path)
     subject = io.load_subject(subject_dir, require=[task.landmark])
     t["load"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    seed = torch.as_tensor(subject.landmarks_mm[task.landmark], dtype=torch.float64)
-    origins, directions = raycast.template_rays(icosphere(config.level, dtype=torch.float64), seed)
-    caster = raycast.RayCaster(torch.as_tensor(subject.image_hu, dtype=torch.float32),
-                               torch.as_tensor(subject.affine, dtype=torch.float64))
-    rays = caster.sample(origins.float(), directions.float(), config.n_samples, config.step_mm)
+    origins, directions, rays = train.subject_rays(task, subject, config)
     t["rays"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    with torch.no_grad():
-        prediction_mm = model.eval()(rays, template).double() * config.length_mm
+    radii = train.predicted_radii(model, task, rays, template, config)
     t["network"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    surfaces = task.surfaces(template, origins, directions, task.radii_mm(prediction_mm))
+    surfaces = task.surfaces(template, origins, directions, radii)
     t["meshes"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     masks = task.masks(surfaces, subject.affine, subject.shape)

@@ -202,10 +202,40 @@ class Prediction(NamedTuple):
     masks: dict[str, np.ndarray]       # structure -> (I, J, K) bool on the subject's grid
 
 
+def subject_rays(task: SphereTask, subject: io.Subject, config: FitConfig) -> tuple[Tensor, Tensor, Tensor]:
+    """The untouched template's rays from `subject`'s landmark for `task`, and the image along them.
+
+    Returns:
+        origins (V, 3) and directions (V, 3), float64 world mm, and the rays (V, S) in HU.
+    """
+    if task.landmark not in subject.landmarks_mm:
+        raise ValueError(f"{subject.path or 'subject'}: no landmark {task.landmark!r} for task "
+                         f"{task.name!r} (has {sorted(subject.landmarks_mm) or 'none'})")
+    seed = torch.as_tensor(subject.landmarks_mm[task.landmark], dtype=torch.float64)
+    origins, directions = raycast.template_rays(icosphere(config.level, dtype=torch.float64), seed)
+    caster = raycast.RayCaster(torch.as_tensor(subject.image_hu, dtype=torch.float32),
+                               torch.as_tensor(subject.affine, dtype=torch.float64))
+    return origins, directions, caster.sample(origins.float(), directions.float(), config.n_samples, config.step_mm)
+
+
 @torch.no_grad()
+def predicted_radii(model: SphereModel, task: SphereTask, rays_hu: Tensor, template: Mesh, config: FitConfig,
+                    where: str = "subject") -> dict[str, Tensor]:
+    """Surface -> (V,) radii in mm that the fitted `model` gives for rays (V, S) in HU."""
+    model.eval()
+    device = next(model.parameters()).device
+    prediction_mm = model(rays_hu.to(device), template).double().cpu() * config.length_mm   # (V, n_outputs)
+    if not torch.isfinite(prediction_mm).all():
+        raise ValueError(f"{where}: the network gave non-finite radii; does the image hold NaN or inf voxels?")
+    return task.radii_mm(prediction_mm)
+
+
 def predict(model: SphereModel, task: SphereTask, subject: io.Subject, config: FitConfig,
             *, template: Mesh | None = None) -> Prediction:
     """The fitted model on a new subject: rays from its landmark along the untouched template.
+
+    The steps, each its own function so that bench/bench_oneshot.py times the same code:
+    subject_rays, predicted_radii, task.surfaces, task.masks.
 
     Args:
         model: fitted for `task`.
@@ -215,22 +245,9 @@ def predict(model: SphereModel, task: SphereTask, subject: io.Subject, config: F
         template: the icosphere of config.level to reuse across subjects (its geometry is cached
             on it); built here when None.
     """
-    if task.landmark not in subject.landmarks_mm:
-        raise ValueError(f"{subject.path or 'subject'}: no landmark {task.landmark!r} for task "
-                         f"{task.name!r} (has {sorted(subject.landmarks_mm) or 'none'})")
-    model.eval()
-    device = next(model.parameters()).device
     template = icosphere(config.level) if template is None else template
-    seed = torch.as_tensor(subject.landmarks_mm[task.landmark], dtype=torch.float64)
-    origins, directions = raycast.template_rays(icosphere(config.level, dtype=torch.float64), seed)
-    caster = raycast.RayCaster(torch.as_tensor(subject.image_hu, dtype=torch.float32),
-                               torch.as_tensor(subject.affine, dtype=torch.float64))
-    rays = caster.sample(origins.float(), directions.float(), config.n_samples, config.step_mm)
-    prediction_mm = model(rays.to(device), template).double().cpu() * config.length_mm   # (V, n_outputs)
-    if not torch.isfinite(prediction_mm).all():
-        raise ValueError(f"{subject.path or 'subject'}: the network gave non-finite radii; "
-                         "does the image hold NaN or inf voxels?")
-    radii = task.radii_mm(prediction_mm)
+    origins, directions, rays = subject_rays(task, subject, config)
+    radii = predicted_radii(model, task, rays, template, config, str(subject.path or "subject"))
     surfaces = task.surfaces(template, origins, directions, radii)
     return Prediction(radii, surfaces, task.masks(surfaces, subject.affine, subject.shape))
 
