@@ -227,7 +227,8 @@ def test_ray_casting_chapter_renders_its_3d_views(browser):
 
 @pytest.mark.parametrize("chapter", ["04_ray_encoders", "05_message_passing",
                                      "06_gauge_equivariance", "07_multiresolution",
-                                     "08_spherical_mae"])
+                                     "08_spherical_mae", "09_measuring", "10_one_shot_pericardium",
+                                     "11_one_shot_lv_myo"])
 def test_network_chapters_load_offline_and_draw_their_views(browser, chapter):
     page, log = _open(browser, _built(HTML / "book" / f"{chapter}.html").as_uri())
     page.wait_for_load_state("load")
@@ -244,3 +245,24 @@ def test_network_chapters_load_offline_and_draw_their_views(browser, chapter):
     page.screenshot(path=str(SHOTS / f"{chapter}_full.png"), full_page=True)
     page.close()
     assert log["remote"] == [] and log["failed"] == [] and log["page_errors"] == []
+
+
+def test_triangle_widget_follows_a_drag_offline(browser):
+    """Chapter "Measuring a segmentation": dragging a corner changes the quality read-out in the page."""
+    page, log = _open(browser, _built(HTML / "book" / "09_measuring.html").as_uri())
+    page.wait_for_selector(".wof-triangle svg circle", timeout=PAGE_TIMEOUT_MS)
+    widget = page.locator(".wof-triangle")
+    widget.scroll_into_view_if_needed()
+    before = widget.locator("pre").inner_text()
+    assert "minimum angle" in before and "aspect ratio" in before
+    corner = widget.locator("circle").nth(2).bounding_box()
+    page.mouse.move(corner["x"] + corner["width"] / 2, corner["y"] + corner["height"] / 2)
+    page.mouse.down()
+    page.mouse.move(corner["x"] + 140, corner["y"] + 150, steps=8)     # flatten the triangle
+    page.mouse.up()
+    after = widget.locator("pre").inner_text()
+    page.close()
+    assert after != before, f"the read-out did not follow the drag: {before!r}"
+    angle = lambda text: float(text.split("minimum angle ")[1].split(" deg")[0])
+    assert angle(after) < angle(before)
+    assert log["remote"] == [] and log["page_errors"] == []

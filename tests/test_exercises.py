@@ -59,6 +59,26 @@ def test_a_crash_in_the_readers_code_is_reported_not_raised():
     assert "raised ZeroDivisionError" in result.hint
 
 
+def test_every_failing_case_gets_its_own_line_and_a_crash_keeps_the_case_hint():
+    def wrong_root(seed_mm, directions, center_mm, radius_mm):
+        offset = seed_mm - center_mm
+        b = directions @ offset
+        return -b - np.sqrt(b**2 - offset @ offset + radius_mm**2)
+
+    result = exercises.check_ray_sphere_radius(wrong_root)
+    lines = result.hint.splitlines()
+    assert len(lines) == result.n_cases - result.n_passed >= 2
+    assert all(line.strip().startswith("case '") for line in lines)
+    crash = exercises.check_ray_sphere_radius(lambda *a: 1 / 0)
+    assert crash.hint.count("raised ZeroDivisionError") == crash.n_cases
+    assert "seed at the centre" in crash.hint                                     # the case's own hint is kept
+
+
+def test_a_missing_return_is_named_not_a_type_error():
+    result = exercises.check_ray_sphere_radius(lambda *a: None)
+    assert not result and "returned None" in result.hint and "TypeError" not in result.hint
+
+
 def test_nan_answers_are_flagged():
     result = exercises.check_ray_sphere_radius(lambda s, d, c, r: np.full(len(d), np.nan))
     assert "NaN or inf" in result.hint
