@@ -175,6 +175,9 @@ def main() -> None:
     parser.add_argument("--merge", action="store_true",
                         help="add this run's styles x models to the existing JSON (each run keeps its commit "
                              "and settings under 'runs') instead of replacing it")
+    parser.add_argument("--first-fold", type=int, default=0,
+                        help="start at this fold; with --merge the new folds are added after the stored "
+                             "ones (which must number exactly this many)")
     parser.add_argument("--quick", action="store_true", help="a tiny run that only checks the script works")
     args = parser.parse_args()
     if args.quick:
@@ -198,12 +201,16 @@ def main() -> None:
         result = {"task": args.task, **{k: run[k] for k in ("commit", "date", "machine", "settings")},
                   "runs": [run], "styles": {}}
     for style in args.styles:
-        train_dirs = phantom_folders(args.cache, style, TRAIN_COHORT_SEED, args.folds, args.spacing_mm)
+        train_dirs = phantom_folders(args.cache, style, TRAIN_COHORT_SEED, args.first_fold + args.folds,
+                                     args.spacing_mm)[args.first_fold:]
         test_dirs = phantom_folders(args.cache, style, TEST_COHORT_SEED, args.n_test, args.spacing_mm)
         result["styles"].setdefault(style, {})
         for model in models:
-            folds = []
-            for i, train_dir in enumerate(train_dirs):
+            folds = list(result["styles"][style].get(model, [])) if args.first_fold else []
+            if len(folds) != args.first_fold:
+                raise SystemExit(f"--first-fold {args.first_fold}: {out} holds {len(folds)} folds of "
+                                 f"{style} {model}; add folds right after the stored ones")
+            for i, train_dir in enumerate(train_dirs, start=args.first_fold):
                 folds.append({**run_fold(args.task, model, train_dir, test_dirs, args, args.seed + i),
                               "commit": run["commit"], "steps": args.steps, "level": args.level,
                               "intensity": args.intensity})
