@@ -26,13 +26,14 @@ def test_hand_worked_case_off_centre_seed():
     np.testing.assert_allclose(t, [3.0, 7.0, np.sqrt(21.0)], atol=1e-12)
 
 
-def test_wrong_root_gets_the_quadratic_hint():
-    def wrong_root(seed_mm, directions, center_mm, radius_mm):
-        offset = seed_mm - center_mm
-        b = directions @ offset
-        return -b - np.sqrt(b**2 - offset @ offset + radius_mm**2)
+def _wrong_root(seed_mm, directions, center_mm, radius_mm):
+    offset = seed_mm - center_mm
+    b = directions @ offset
+    return -b - np.sqrt(b**2 - offset @ offset + radius_mm**2)
 
-    result = exercises.check_ray_sphere_radius(wrong_root)
+
+def test_wrong_root_gets_the_quadratic_hint():
+    result = exercises.check_ray_sphere_radius(_wrong_root)
     assert not result
     assert "expected 5.0000, got -5.0000" in result.hint
     assert "seed at the centre" in result.hint
@@ -60,12 +61,7 @@ def test_a_crash_in_the_readers_code_is_reported_not_raised():
 
 
 def test_every_failing_case_gets_its_own_line_and_a_crash_keeps_the_case_hint():
-    def wrong_root(seed_mm, directions, center_mm, radius_mm):
-        offset = seed_mm - center_mm
-        b = directions @ offset
-        return -b - np.sqrt(b**2 - offset @ offset + radius_mm**2)
-
-    result = exercises.check_ray_sphere_radius(wrong_root)
+    result = exercises.check_ray_sphere_radius(_wrong_root)
     lines = result.hint.splitlines()
     assert len(lines) == result.n_cases - result.n_passed >= 2
     assert all(line.strip().startswith("case '") for line in lines)
