@@ -272,6 +272,18 @@ def test_nearest_visible_checker_catches_the_farthest_ray():
 
 # --- one-shot chapters: each checker names the plausible mistake -----------------------------------
 
+def _library_last_exit(values, step):
+    """raycast.exit_radii on the samples laid out as a (S, 1, 1) volume along x, one ray from voxel 0."""
+    import torch
+
+    from wof_teach import raycast
+
+    volume = torch.as_tensor(np.asarray(values, dtype=np.float32))[:, None, None]
+    caster = raycast.RayCaster(volume, torch.diag(torch.tensor([step, 1.0, 1.0, 1.0], dtype=torch.float64)), fill=0.0)
+    origin, direction = torch.zeros(1, 3, dtype=torch.float64), torch.tensor([[1.0, 0.0, 0.0]], dtype=torch.float64)
+    return float(raycast.exit_radii(caster, origin, direction, (len(values) - 1) * step, step)[0])
+
+
 def _last_exit_first_fall(values, step):
     v = np.asarray(values)
     inside = v >= 0.5
@@ -285,16 +297,16 @@ def _last_exit_first_fall(values, step):
 
 
 def test_last_exit_checker_accepts_the_reference_and_names_each_mistake():
-    assert exercises.check_last_exit(exercises._last_exit)
+    assert exercises.check_last_exit(_library_last_exit)
     no_interpolation = exercises.check_last_exit(
         lambda v, s: 0.0 if not (np.asarray(v) >= 0.5).any() else
         (len(v) - 1) * s if v[-1] >= 0.5 else np.flatnonzero(np.asarray(v) >= 0.5)[-1] * s)
     assert "last sample inside" in no_interpolation.hint and no_interpolation.hint.count("case '") == 3
     first = exercises.check_last_exit(_last_exit_first_fall)
     assert not first and "keep the last fall, not the first" in first.hint
-    no_clip = exercises.check_last_exit(lambda v, s: 0.0 if np.asarray(v)[-1] >= 0.5 else exercises._last_exit(v, s))
+    no_clip = exercises.check_last_exit(lambda v, s: 0.0 if np.asarray(v)[-1] >= 0.5 else _library_last_exit(v, s))
     assert not no_clip and "clip it at its end" in no_clip.hint
-    length = exercises.check_last_exit(lambda v, s: len(v) * s if np.asarray(v)[-1] >= 0.5 else exercises._last_exit(v, s))
+    length = exercises.check_last_exit(lambda v, s: len(v) * s if np.asarray(v)[-1] >= 0.5 else _library_last_exit(v, s))
     assert not length and "not S x step" in length.hint
     missing_return = exercises.check_last_exit(lambda v, s: None)
     assert missing_return.n_passed == 0 and "returned None" in missing_return.hint

@@ -447,18 +447,6 @@ def check_nearest_visible(fn: Callable[..., Any]) -> CheckResult:
 
 # --- One-shot pericardium: the target of a ray and the trivial predictor ----------------------------
 
-def _last_exit(values: np.ndarray, step_mm: float, level: float = 0.5) -> float:
-    """Where samples (S,) at t = 0, step, .. last fall through `level`, mm (raycast.exit_radii)."""
-    inside = np.asarray(values) >= level
-    if inside[-1]:
-        return (len(values) - 1) * step_mm
-    falls = np.flatnonzero(inside[:-1] & ~inside[1:])
-    if not len(falls):
-        return 0.0
-    k = falls[-1]
-    return float((k + (values[k] - level) / (values[k] - values[k + 1])) * step_mm)
-
-
 def check_last_exit(fn: Callable[..., Any]) -> CheckResult:
     """Check ``fn(values (S,), step_mm) -> radius mm``: where a ray, sampled at t = 0, step, ..
     (S - 1) step through a 0..1 mask, last leaves it (value falls below 0.5), linearly
