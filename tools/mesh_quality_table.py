@@ -62,7 +62,6 @@ def meshes_of(structure: str, subject: io.Subject, fitted, level: int) -> dict[s
     """Row name -> mesh of `structure` in `subject` for every row of the table."""
     mask, affine = subject.masks[structure], subject.affine
     rows = {"MC": as_mesh(*baselines.marching_cubes(mask, affine)),
-            "MC (voxel index space)": as_mesh(*baselines.marching_cubes(mask, affine, in_voxels=True)),
             "MC + R": as_mesh(*baselines.remeshed_marching_cubes(mask, affine, baselines.PAPER_VERTICES[structure])),
             "template": icosphere(level, dtype=torch.float64)}
     surfaces = train.predict(fitted.model, fitted.task, subject, fitted.config).surfaces
@@ -106,17 +105,17 @@ def main() -> None:
     for folder in phantom_folders(args.cache, "fatty", TEST_COHORT_SEED, args.n_subjects, args.spacing_mm):
         subject = io.load_subject(folder)
         for structure, fit in fitted.items():
-            meshes = meshes_of(structure, subject, fit, fit.config.level)
-            in_voxels = meshes.pop("MC (voxel index space)")
-            for name, mesh in meshes.items():
+            for name, mesh in meshes_of(structure, subject, fit, fit.config.level).items():
                 q = mesh_quality(mesh)._asdict()
                 if name == "MC":             # intersections where exact predicates see the touches as touches
-                    q["self_intersecting_pairs"] = len(self_intersections(in_voxels).pairs)
+                    in_voxels = baselines.marching_cubes(subject.masks[structure], subject.affine, in_voxels=True)
+                    q["self_intersecting_pairs"] = len(self_intersections(as_mesh(*in_voxels)).pairs)
                 values.setdefault(structure, {}).setdefault(name, []).append([float(q[c]) for c in COLUMNS])
         print(f"{folder.name}: done", flush=True)
     result = {"commit": git_commit(), "date": time.strftime("%Y-%m-%d %H:%M"), "machine": platform.machine(),
               "settings": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()},
               "columns": list(COLUMNS),
+              "paper": {s: {n: PAPER[(s, n)] for (s2, n) in PAPER if s2 == s} for s in TASK_OF},
               "rows": {s: {n: [(float(m), float(sd)) for m, sd in zip(np.mean(v, 0), np.std(v, 0))]
                            for n, v in rows.items()} for s, rows in values.items()},
               "per_subject": values}
