@@ -79,21 +79,22 @@ def main() -> None:
     default = DEFAULTS[task.name]
     print(f"{task.name}, icosphere level {args.level}, {torch.get_num_threads()} threads, "
           f"{io.load_subject(test_dir).shape} voxels")
-    print(f"{'network':>16} | fit min (full {full.steps} steps) | predict s: load rays network meshes masks write = total")
-    # beside the default: GAT + the 1D encoder, or (where that is the default) the paper's best
-    other = ("gat", "conv") if (default.graph, default.encoder) != ("gat", "conv") else ("gem-unet", "mae")
-    for graph, encoder in ((default.graph, default.encoder), other):
+    print(f"{'network':>22} | fit min (full {full.steps} steps) | predict s: load rays network meshes masks write = total")
+    # beside the default: GAT + the 1D encoder with the paper's linear read-out
+    mine = (default.graph, default.encoder, default.head)
+    other = ("gat", "conv", "linear") if mine != ("gat", "conv", "linear") else ("gem-unet", "mae", "linear")
+    for graph, encoder, head in (mine, other):
         torch.manual_seed(0)
-        model = build_model(ModelSpec(graph, encoder, task.n_outputs, args.level))
+        model = build_model(ModelSpec(graph, encoder, task.n_outputs, args.level, head=head))
         scan = train.training_scan(io.load_subject(train_dir), task)
         log = train.fit(model, task, [scan], config)
         fit_min = log.seconds / args.fit_steps * full.steps / 60
         template = icosphere(args.level)
-        runs = [predict_steps_s(model, task, test_dir, config, template, tmp / f"out_{graph}_{i}")
+        runs = [predict_steps_s(model, task, test_dir, config, template, tmp / f"out_{graph}_{head}_{i}")
                 for i in range(args.repeat + 1)][1:]                                # first: warm-up
         med = {k: float(np.median([r[k] for r in runs])) for k in runs[0]}
         steps = " ".join(f"{med[k]:.2f}" for k in ("load", "rays", "network", "meshes", "masks", "write"))
-        print(f"{graph + '+' + encoder:>16} | {fit_min:6.1f} (goal {FIT_GOAL_MIN:g})          | "
+        print(f"{graph + '+' + encoder + ('' if head == 'linear' else '+' + head):>22} | {fit_min:6.1f} (goal {FIT_GOAL_MIN:g})          | "
               f"{steps} = {med['total']:.2f} (goal {PREDICT_GOAL_S:g})")
 
 

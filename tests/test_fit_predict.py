@@ -31,8 +31,8 @@ def subjects(tmp_path_factory):
 def model_path(subjects, tmp_path_factory):
     out = tmp_path_factory.mktemp("model") / "lv.pt"
     assert cli.main(["fit", "--task", "lv-myo", "--train", str(subjects[0]), "--out", str(out),
-                     "--model", "gat", "--encoder", "conv", "--level", "1", "--steps", "3",
-                     "--no-progress"]) == 0
+                     "--model", "gat", "--encoder", "conv", "--head", "boundary", "--level", "1",
+                     "--steps", "3", "--no-progress"]) == 0
     return out
 
 
@@ -47,6 +47,7 @@ def fail(capsys, argv: list[str]) -> str:
 def test_checkpoint_holds_everything_predict_needs(model_path, subjects):
     fitted = pipeline.load_fitted(model_path)
     assert fitted.task.name == "lv-myo" and fitted.config.level == 1 and fitted.config.steps == 3
+    assert fitted.record["model_spec"]["head"] == "boundary" and fitted.model.head.nested
     assert fitted.record["training"]["subjects"] == [str(subjects[0])]
     assert len(fitted.record["training"]["losses"]) == 3
 

@@ -59,6 +59,11 @@ def git_commit() -> str:
         return "unknown"
 
 
+def model_name(defaults) -> str:
+    """A fold table's row name for pipeline.FitDefaults: graph:encoder, then :head unless linear."""
+    return f"{defaults.graph}:{defaults.encoder}" + ("" if defaults.head == "linear" else f":{defaults.head}")
+
+
 def phantom_folders(cache: Path, style: str, cohort_seed: int, n: int, spacing_mm: float | None) -> list[Path]:
     """n heart phantoms of one style as subject folders under `cache` (made once, then reused)."""
     folders = []
@@ -88,8 +93,8 @@ def run_fold(task_name: str, model: str, train_dir: Path, test_dirs: list[Path],
     task = get_task(task_name)
     if model == VOXEL_CNN:
         return run_voxel_fold(task, train_dir, test_dirs, args, seed)
-    graph, encoder = model.split(":")
-    spec = ModelSpec(graph, encoder, task.n_outputs, args.level)
+    graph, encoder, head = (model.split(":") + ["linear"])[:3]          # e.g. gat:conv:boundary
+    spec = ModelSpec(graph, encoder, task.n_outputs, args.level, head=head)
     config = default_config(task, level=args.level, seed=seed, steps=args.steps,
                             intensity=None if args.intensity == "default" else args.intensity == "on")
     train_subject = io.load_subject(train_dir)
@@ -186,7 +191,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--task", default="pericardium", choices=["pericardium", "lv-myo"])
     parser.add_argument("--styles", nargs="+", default=["fatty", "lean"], help="data_synth phantom styles")
-    parser.add_argument("--models", nargs="+", help="graph:encoder, e.g. gem-unet:mae (default: the task's default), or "
+    parser.add_argument("--models", nargs="+", help="graph:encoder[:head], e.g. gem-unet:mae (the linear "
+                        "read-out) or gat:conv:boundary (default: the task's default), or "
                         f"{VOXEL_CNN} for the one-shot 3D U-Net baseline")
     parser.add_argument("--folds", type=int, default=5)
     parser.add_argument("--n-test", type=int, default=10)
@@ -212,7 +218,7 @@ def main() -> None:
             setattr(args, k, v)
     torch.set_num_threads(args.threads)
     defaults = DEFAULTS[args.task]
-    models = args.models or [f"{defaults.graph}:{defaults.encoder}"]
+    models = args.models or [model_name(defaults)]
     out = args.out or (RESULTS / f"one_shot_{args.task}{'_quick' if args.quick else ''}.json")
     run = {"commit": git_commit(), "date": time.strftime("%Y-%m-%d %H:%M"),
            "machine": f"{platform.machine()}, {torch.get_num_threads()} torch threads",

@@ -8,7 +8,8 @@ file or argument and what is wrong, with exit code 2.
     wof doctor          check that this machine can run the book (torch, off-screen 3D)
     wof pretrain --data DIR... --out mae.pt [--config teach|paper] [--steps N] [--resume]
     wof fit      --task pericardium|lv-myo --train SUBJECT [...] --out model.pt
-                 [--model gat|gem-cnn|gem-unet] [--encoder conv|mae|mae-tuned] [--steps N] [--seed S]
+                 [--model gat|gem-cnn|gem-unet] [--encoder conv|mae|mae-tuned] [--head linear|boundary]
+                 [--steps N] [--seed S]
     wof predict  --model model.pt --subject SUBJECT [...] --out OUTDIR [--format .vtp .stl .ply]
 
 Data-parallel pretraining: launch the same command under torchrun, e.g.
@@ -149,7 +150,8 @@ def fit(args: argparse.Namespace) -> int:
     from wof_teach import pipeline
 
     result = pipeline.fit_checkpoint(args.task, args.train, args.out, graph=args.model,
-                                     encoder=args.encoder, level=args.level, steps=args.steps,
+                                     encoder=args.encoder, head=args.head, level=args.level,
+                                     steps=args.steps,
                                      seed=args.seed, progress=not args.no_progress)
     print(f"wof fit: {args.task}, {len(result.losses)} steps in {result.seconds / 60:.1f} min, "
           f"last loss {result.losses[-1]:.2f} mm; wrote {result.path}")
@@ -239,6 +241,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--encoder", choices=["conv", "conv-pos", "mae", "mae-tuned"],
                    help="ray encoder: the 1D ResNet (conv-pos: with a ray-position channel), the "
                         "shipped MAE frozen, or fine-tuned (default: conv for the pericardium, mae for the LV)")
+    p.add_argument("--head", choices=["linear", "boundary"],
+                   help="read-out: the paper's linear layer on each vertex's graph feature, or the "
+                        "boundary head (a soft argmax on the ray's own samples under the graph's "
+                        "prior; see nn.boundary); default: the task's, pipeline.DEFAULTS")
     p.add_argument("--level", type=int, default=3, help="icosphere level of the template (default 3 "
                                                          "= 642 rays on CPU; the paper uses 4)")
     p.add_argument("--steps", type=int, help="optimiser steps of 10 views (default: the task's; "

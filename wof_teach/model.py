@@ -1,4 +1,4 @@
-"""Build the one-shot sphere model from a plain specification: a ray encoder, then a graph network.
+"""Build the one-shot sphere model from a plain specification: a ray encoder, a graph network, a read-out.
 
 Chapters "Message passing" and "One-shot pericardium". The specification is what a checkpoint
 stores, so `wof predict` rebuilds the very network `wof fit` trained from the file alone.
@@ -14,27 +14,41 @@ from typing import Any
 from torch import Tensor, nn
 
 from wof_teach import mae, raycast
-from wof_teach.nn import GAT, GEMCNN, GEMUNet, RayEncoder
+from wof_teach.nn import GAT, GEMCNN, BoundaryHead, BoundaryTerms, GEMUNet, RayEncoder
 from wof_teach.priors import Mesh, icosphere
 
 GRAPHS = {"gat": GAT, "gem-cnn": GEMCNN, "gem-unet": GEMUNet}
 # the 1D ResNet trained with the net (and with a ray-position channel); the MAE frozen / fine-tuned
 ENCODERS = ("conv", "conv-pos", "mae", "mae-tuned")
+# the paper's linear read-out of each vertex's graph feature; or nn.BoundaryHead (not in the paper)
+HEADS = ("linear", "boundary")
 
 
 class SphereModel(nn.Module):
-    """Ray encoder then a graph network: rays (V, S) in HU of one template -> (V, C_out).
+    """Ray encoder, graph network, read-out: rays (V, S) in HU of one template -> (V, C_out).
 
     The output is in units of the ray length (n_samples * step_mm of the view that made the rays).
+    Without a head the graph's own linear read-out is the output (the paper); with a
+    `BoundaryHead` the graph gives each ray a prior on where the boundary lies and the head
+    places it on the ray's own samples.
     """
 
-    def __init__(self, encoder: nn.Module, graph: nn.Module) -> None:
+    def __init__(self, encoder: nn.Module, graph: nn.Module, head: BoundaryHead | None = None) -> None:
         super().__init__()
-        self.encoder, self.graph = encoder, graph
+        self.encoder, self.graph, self.head = encoder, graph, head
 
     def forward(self, rays_hu: Tensor, mesh: Mesh) -> Tensor:
-        x = self.encoder(raycast.normalize_hu(rays_hu, raycast.CT_WINDOW_HU))   # (V, C)
-        return self.graph(x, mesh)                                               # (V, C_out)
+        rays = raycast.normalize_hu(rays_hu, raycast.CT_WINDOW_HU)                # (V, S)
+        y = self.graph(self.encoder(rays), mesh)                                 # (V, C_graph)
+        return y if self.head is None else self.head(rays, y)                    # (V, C_out)
+
+    def boundary_terms(self, rays_hu: Tensor, mesh: Mesh) -> BoundaryTerms:
+        """The boundary head's evidence, prior and posterior per ray (a model with that head)."""
+        if self.head is None:
+            raise ValueError("this model reads its radii out linearly (head 'linear'): it has no "
+                             "boundary terms")
+        rays = raycast.normalize_hu(rays_hu, raycast.CT_WINDOW_HU)                # (V, S)
+        return self.head.terms(rays, self.graph(self.encoder(rays), mesh))
 
 
 @dataclass(frozen=True)
@@ -46,12 +60,15 @@ class ModelSpec:
     n_outputs: int = 1              # per ray: 1 (pericardium), 2 (LV: r_in, r_myo)
     level: int = 4                  # icosphere level of the template (paper: 4)
     mae_config: str = "teach"       # the MAE's config name, for encoder "mae" / "mae-tuned"
+    head: str = "linear"            # one of HEADS (checkpoints from before the field: "linear")
 
     def __post_init__(self) -> None:
         if self.graph not in GRAPHS:
             raise ValueError(f"graph {self.graph!r}: expected one of {sorted(GRAPHS)}")
         if self.encoder not in ENCODERS:
             raise ValueError(f"encoder {self.encoder!r}: expected one of {list(ENCODERS)}")
+        if self.head not in HEADS:
+            raise ValueError(f"head {self.head!r}: expected one of {list(HEADS)}")
         if not 0 <= self.level <= 6:
             raise ValueError(f"level {self.level}: expected an icosphere level 0..6")
 
@@ -63,7 +80,8 @@ def build_model(spec: ModelSpec, *, pretrained: mae.SphereMAE | None = None) -> 
     """A fresh SphereModel for `spec`.
 
     Args:
-        spec: graph, encoder, outputs and template level.
+        spec: graph, encoder, read-out head, outputs and template level. With the boundary
+            head, several outputs are nested boundaries (first, then the gaps: r_in, r_myo).
         pretrained: the MAE whose encoder to use for encoder "mae"/"mae-tuned" (default: the
             shipped checkpoint of spec.mae_config). Loading a checkpoint overwrites it anyway.
     """
@@ -77,4 +95,7 @@ def build_model(spec: ModelSpec, *, pretrained: mae.SphereMAE | None = None) -> 
         if spec.encoder == "mae-tuned":
             encoder.encoder.requires_grad_(True)
         width = encoder.out_channels
-    return SphereModel(encoder, GRAPHS[spec.graph](width, spec.n_outputs))
+    if spec.head == "linear":
+        return SphereModel(encoder, GRAPHS[spec.graph](width, spec.n_outputs))
+    head = BoundaryHead(spec.n_outputs, nested=True)
+    return SphereModel(encoder, GRAPHS[spec.graph](width, head.prior_channels), head)

@@ -35,6 +35,7 @@ class FitDefaults:
 
     graph: str
     encoder: str
+    head: str = "linear"             # model.HEADS: the paper's linear read-out or nn.BoundaryHead
     steps: int = train.PAPER_WARMUP + cycles_steps(train.PAPER_T0, train.PAPER_T_MULT, train.PAPER_CYCLES)
     intensity: bool = False          # add INTENSITY_DRAWS to the paper's augmentation
 
@@ -44,13 +45,16 @@ class FitDefaults:
 # outside the wall on every ray of test scans with 470-480 HU blood (3 of 5 unseen phantoms).
 INTENSITY_DRAWS = dict(gain_range=(0.75, 1.35), offset_hu=30.0, noise_hu=15.0)
 
-# Measured on data_synth phantoms (one training scan, 5 unseen ones, level 3, appendix A.3; the
-# numbers are in results/ and the closing notes of issue 12): for the pericardium GAT + the 1D
-# encoder beat the paper's GEM-UNet + MAE (DSC 0.915 vs 0.862), so it is the default; for the LV
-# GEM-UNet + MAE with the intensity draws (cavity 0.848, myocardium 0.660) beat the paper's
-# GEM-CNN + MAE with them (0.811, 0.617) and GAT + the 1D encoder, which did not learn (0.761, 0.470).
-DEFAULTS = {"pericardium": FitDefaults("gat", "conv"),
-            "lv-myo": FitDefaults("gem-unet", "mae", intensity=True)}
+# Measured on data_synth phantoms (one training scan, unseen ones, level 3, appendix A.3; the
+# numbers are in results/ and the closing notes of issue 12). With the paper's linear read-out,
+# GAT + the 1D encoder led for the pericardium (DSC 0.915 vs 0.862 for GEM-UNet + MAE) and
+# GEM-UNet + MAE with the intensity draws for the LV (cavity 0.848, myocardium 0.660; GEM-CNN +
+# MAE 0.811, 0.617). The boundary read-out (nn.BoundaryHead) then moved both, fatty fold 0:
+# pericardium 0.930 -> 0.967 on 6 unseen phantoms (HD95 8.0 -> 5.4 mm; training scan 0.931 ->
+# 0.982); LV cavity 0.901 (10 unseen, the fold table) -> 0.938 (the first 6 of them; HD95 5.3 ->
+# 3.2 mm), myocardium 0.786 -> 0.888 (5.7 -> 2.8 mm). The fold tables in results/ have the rest.
+DEFAULTS = {"pericardium": FitDefaults("gat", "conv", head="boundary"),
+            "lv-myo": FitDefaults("gem-unet", "mae", head="boundary", intensity=True)}
 
 
 def default_config(task: SphereTask, *, level: int = DEFAULT_LEVEL, seed: int = 0,
@@ -69,7 +73,8 @@ class FitResult(NamedTuple):
 
 
 def fit_checkpoint(task_name: str, train_paths: Sequence[str | Path], out: str | Path, *,
-                   graph: str | None = None, encoder: str | None = None, level: int = DEFAULT_LEVEL,
+                   graph: str | None = None, encoder: str | None = None, head: str | None = None,
+                   level: int = DEFAULT_LEVEL,
                    steps: int | None = None, seed: int = 0, progress: bool = True,
                    provenance: dict[str, Any] | None = None, **config_changes: Any) -> FitResult:
     """Fit task `task_name` on the annotated subject folders `train_paths`; write checkpoint `out`.
@@ -78,7 +83,7 @@ def fit_checkpoint(task_name: str, train_paths: Sequence[str | Path], out: str |
         task_name: "pericardium" or "lv-myo".
         train_paths: subject folders with the task's masks and landmark.
         out: checkpoint file (written atomically; an existing file is replaced).
-        graph, encoder: the network (default: DEFAULTS[task_name]).
+        graph, encoder, head: the network (default: DEFAULTS[task_name]).
         level: icosphere level of the template.
         steps: optimiser steps (default: the paper's 280).
         seed: initial weights and every augmented view.
@@ -88,7 +93,8 @@ def fit_checkpoint(task_name: str, train_paths: Sequence[str | Path], out: str |
     """
     task = get_task(task_name)
     defaults = DEFAULTS[task.name]
-    spec = ModelSpec(graph or defaults.graph, encoder or defaults.encoder, task.n_outputs, level)
+    spec = ModelSpec(graph or defaults.graph, encoder or defaults.encoder, task.n_outputs, level,
+                     head=head or defaults.head)
     config = default_config(task, level=level, seed=seed, steps=steps, **config_changes)
     out = _checked_output_file(out, "--out")
     if not train_paths:

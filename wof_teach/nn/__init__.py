@@ -1,9 +1,11 @@
 """Neural networks of the method: ray encoders and message passing on template meshes.
 
-Chapters "Ray encoders", "Message passing", "Gauge equivariance" and "Multiresolution". Every graph model is
-built as Model(in_channels, out_channels, ...) and called as model(x, mesh) with x (V, C); what a
+Chapters "Ray encoders", "Message passing", "Gauge equivariance", "Multiresolution" and "One-shot
+pericardium" (the boundary read-out). Every graph model is built as Model(in_channels,
+out_channels, ...) and called as model(x, mesh) with x (V, C); what a
 model derives from the mesh is kept on the mesh (`priors.Mesh.derived`), once per template."""
 
+from .boundary import BoundaryHead, BoundaryTerms, LocalEvidence
 from .encoder import SPHERE_BLOCKS, TUBE_BLOCKS, RayBlock, RayEncoder
 from .gat import GAT, GCN
 from .gem import GEMCNN, GEMConv, GEMResBlock, RegularNonlinearity
@@ -13,8 +15,9 @@ from .pool import PoolGeometry, pool, pool_geometry, unpool
 from .unet import (GEMUNet, MultiresGeometry, change_multires_gauges, multires_geometry, unet_levels,
                    with_turned_multires_gauges)
 
-__all__ = ["GAT", "GCN", "GEMCNN", "GEMConv", "GEMResBlock", "GEMUNet", "GemGeometry",
-           "MultiresGeometry", "PoolGeometry", "RayBlock", "RayEncoder", "RegularNonlinearity",
+__all__ = ["BoundaryHead", "BoundaryTerms", "GAT", "GCN", "GEMCNN", "GEMConv", "GEMResBlock", "GEMUNet",
+           "GemGeometry", "LocalEvidence", "MultiresGeometry", "PoolGeometry", "RayBlock",
+           "RayEncoder", "RegularNonlinearity",
            "SPHERE_BLOCKS", "TUBE_BLOCKS", "change_gauges", "change_multires_gauges",
            "gem_conv_reference", "gem_geometry", "multires_geometry", "pool", "pool_geometry",
            "unet_levels", "unpool", "with_turned_gauges", "with_turned_multires_gauges"]

@@ -1,0 +1,126 @@
+"""nn.boundary: the boundary read-out, checked against sums worked out with numpy and by hand."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from torch import nn
+
+from wof_teach.model import ModelSpec, build_model
+from wof_teach.nn import BoundaryHead, LocalEvidence
+from wof_teach.nn.boundary import PRIOR_CENTRE, PRIOR_WIDTH
+from wof_teach.priors import icosphere
+
+S = 64
+
+
+class FixedLogits(nn.Module):
+    """Stands in for LocalEvidence: given logits, the real positions."""
+
+    def __init__(self, logits: torch.Tensor) -> None:
+        super().__init__()
+        self.logits, self.real = logits, LocalEvidence(logits.shape[1])
+
+    def forward(self, rays: torch.Tensor) -> torch.Tensor:
+        return self.logits
+
+    def positions(self, n_samples: int, like: torch.Tensor) -> torch.Tensor:
+        return self.real.positions(n_samples, like)
+
+
+def _head_with(logits: torch.Tensor, nested: bool = False) -> BoundaryHead:
+    head = BoundaryHead(logits.shape[1], nested=nested)
+    head.local = FixedLogits(logits)
+    return head
+
+
+def test_logit_j_sits_on_sample_2j_plus_1():
+    """An impulse at sample 2j + 1 (of 1..S; raycast puts sample k at k * step) peaks at logit j,
+    and `positions` puts logit j at (2j + 1) / S of the ray."""
+    local = LocalEvidence(1, width=1, dilations=())
+    with torch.no_grad():
+        local.layers[0].weight[:] = torch.tensor([1.0, 2.0, 3.0, 2.0, 1.0])
+        local.layers[0].bias.zero_()
+        local.layers[-1].weight.fill_(1.0)
+        local.layers[-1].bias.zero_()
+    for j in (0, 5, S // 2 - 1):
+        rays = torch.zeros(1, S)
+        rays[0, 2 * j] = 1.0                                   # 0-based index 2j: sample 2j + 1
+        with torch.no_grad():
+            out = local(rays)[0, 0]
+        assert int(out.argmax()) == j and float(out[j]) == 3.0
+        assert float(local.positions(S, out)[j]) == pytest.approx((2 * j + 1) / S)
+
+
+def test_flat_evidence_gives_the_discrete_gaussian_mean():
+    """Zero logits: the output is the prior's Gaussian mean over the logits' places (numpy)."""
+    centre_shift, log_width = np.array([0.13, -0.2]), np.array([0.5, -1.0])
+    prior = torch.tensor(np.stack([centre_shift, log_width], axis=1))           # (2, 2): B = 1
+    head = _head_with(torch.zeros(2, 1, S // 2, dtype=torch.float64))
+    got = head(torch.zeros(2, S, dtype=torch.float64), prior)[:, 0].numpy()
+    t = (2 * np.arange(S // 2) + 1) / S
+    for r in range(2):
+        mu, sigma = PRIOR_CENTRE + centre_shift[r], PRIOR_WIDTH * np.exp(log_width[r])
+        w = np.exp(-0.5 * ((t - mu) / sigma) ** 2)
+        np.testing.assert_allclose(got[r], (w * t).sum() / w.sum(), rtol=1e-12)
+
+
+def test_sharp_evidence_wins_over_a_wide_prior():
+    """A logit far above the others picks its sample, whatever the prior's centre."""
+    logits = torch.zeros(3, 1, S // 2, dtype=torch.float64)
+    for r, j in enumerate((2, 11, 30)):
+        logits[r, 0, j] = 60.0
+    prior = torch.tensor([[0.3, 3.0], [-0.3, 3.0], [0.0, 3.0]], dtype=torch.float64)
+    got = _head_with(logits)(torch.zeros(3, S, dtype=torch.float64), prior)[:, 0]
+    np.testing.assert_allclose(got.numpy(), [5 / S, 23 / S, 61 / S], atol=1e-9)
+
+
+def test_nested_outputs_are_the_first_boundary_then_the_gaps():
+    logits = torch.full((1, 2, S // 2), -30.0, dtype=torch.float64)
+    logits[0, 0, 4], logits[0, 1, 10] = 30.0, 30.0                   # places 9/S and 21/S
+    prior = torch.tensor([[0.0, 0.0, 3.0, 3.0]], dtype=torch.float64)
+    rays = torch.zeros(1, S, dtype=torch.float64)
+    np.testing.assert_allclose(_head_with(logits)(rays, prior)[0].numpy(), [9 / S, 21 / S], atol=1e-9)
+    np.testing.assert_allclose(_head_with(logits, nested=True)(rays, prior)[0].numpy(),
+                               [9 / S, 12 / S], atol=1e-9)
+
+
+def test_gradients_reach_the_prior_and_the_local_network():
+    torch.manual_seed(0)
+    head = BoundaryHead(1)
+    prior = torch.zeros(5, 2, requires_grad=True)
+    head(torch.randn(5, S), prior).sum().backward()
+    assert prior.grad[:, 0].abs().min() > 0                          # the centre moves the output
+    assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in head.parameters())
+
+
+def test_bad_shapes_name_what_was_expected():
+    head = BoundaryHead(2)
+    with pytest.raises(ValueError, match=r"prior \(R, 4\)"):
+        head(torch.zeros(3, S), torch.zeros(3, 2))
+    with pytest.raises(ValueError, match="at least 1"):
+        BoundaryHead(0)
+
+
+def test_model_spec_builds_the_head_and_refuses_unknown_ones():
+    spec = ModelSpec("gat", "conv", n_outputs=2, level=1, head="boundary")
+    model = build_model(spec)
+    assert model.head is not None and model.head.nested
+    assert model.graph.head.out_features == 4                        # a centre and a width each
+    mesh = icosphere(1)
+    out = model(torch.full((mesh.n_vertices, 256), 40.0), mesh)
+    assert out.shape == (mesh.n_vertices, 2) and torch.isfinite(out).all()
+    terms = model.boundary_terms(torch.full((mesh.n_vertices, 256), 40.0), mesh)
+    first = (terms.weights * terms.places).sum(-1)[:, 0]
+    torch.testing.assert_close(first, out[:, 0])                     # the sum the output is
+    torch.testing.assert_close(terms.weights.sum(-1), torch.ones(mesh.n_vertices, 2))
+    linear = build_model(ModelSpec("gat", "conv", 1, 1))
+    assert linear.head is None                                        # "linear": the paper's
+    with pytest.raises(ValueError, match="no boundary terms"):
+        linear.boundary_terms(torch.zeros(mesh.n_vertices, 256), mesh)
+    record = ModelSpec("gat", "conv", 1, 1).to_record()
+    record.pop("head")                                                # a checkpoint from before
+    assert ModelSpec(**record).head == "linear"
+    with pytest.raises(ValueError, match="head 'argmax'"):
+        ModelSpec(head="argmax")
