@@ -81,12 +81,13 @@ def main() -> None:
     train_dir = phantom_folders(args.cache, "fatty", TRAIN_COHORT_SEED, 1, args.spacing_mm)[0]
     test_dirs = {style: phantom_folders(args.cache, style, TEST_COHORT_SEED, args.n_test, args.spacing_mm)
                  for style in ("fatty", "lean")}
+    commit = git_commit()                        # the code that runs: before anything is written
     for task in args.tasks:
         path = checkpoint_path(args.out_dir, task)
         settings = {"task": task, "train": train_dir.name, "style": "fatty", "steps": args.steps,
                     "level": args.level, "n_test": args.n_test, "spacing_mm": args.spacing_mm,
                     "threads": args.threads}
-        provenance = {"script": "tools/make_fit_checkpoints.py", "commit": git_commit(),
+        provenance = {"script": "tools/make_fit_checkpoints.py", "commit": commit,
                       "date": time.strftime("%Y-%m-%d %H:%M"), "machine": platform.machine(),
                       "settings": settings}
         result = pipeline.fit_checkpoint(task, [train_dir], path, level=args.level, steps=args.steps,

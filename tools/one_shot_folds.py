@@ -49,11 +49,17 @@ VOXEL_CNN = "voxel-cnn"        # --models name of the one-shot 3D U-Net baseline
 QUICK_VOXEL = dict(crop_voxels=16, spacing_mm=10.0, widths=(4, 8))
 
 
+# What these scripts write themselves: a stored table or a shipped fit being remade does not make
+# the code that runs differ from the commit (the MAE checkpoint, which fits load, still counts).
+OWN_OUTPUTS = (":(exclude)results/", ":(exclude)wof_teach/checkpoints/fit_*.pt")
+
+
 def git_commit() -> str:
+    """HEAD, with "+dirty" if tracked files other than OWN_OUTPUTS differ from it."""
     try:
         out = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "HEAD"], capture_output=True, text=True, check=True)
-        dirty = subprocess.run(["git", "-C", str(ROOT), "status", "--porcelain", "--untracked-files=no"],
-                               capture_output=True, text=True).stdout.strip()
+        dirty = subprocess.run(["git", "-C", str(ROOT), "status", "--porcelain", "--untracked-files=no",
+                                "--", ".", *OWN_OUTPUTS], capture_output=True, text=True).stdout.strip()
         return out.stdout.strip() + ("+dirty" if dirty else "")
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
