@@ -327,6 +327,51 @@ def test_equivalent_radius_checker_names_each_mistake():
     assert not diameter and "diameter" in diameter.hint
 
 
+def _library_boundary_position(evidence, places, centre, width):
+    """nn.BoundaryHead.terms on one ray whose logits are `evidence` (LocalEvidence stood in for)."""
+    import torch
+
+    from wof_teach.nn import BoundaryHead, boundary
+
+    class Given(torch.nn.Module):
+        def forward(self, rays):
+            return torch.as_tensor(evidence, dtype=torch.float64)[None, None]     # (1, 1, K)
+
+        def positions(self, n_samples, like):
+            return torch.as_tensor(places, dtype=torch.float64)                   # (K,)
+
+    head = BoundaryHead(1)
+    head.local = Given()
+    prior = torch.tensor([[centre - boundary.PRIOR_CENTRE, np.log(width / boundary.PRIOR_WIDTH)]],
+                         dtype=torch.float64)
+    terms = head.terms(torch.zeros(1, 2 * len(places), dtype=torch.float64), prior)
+    return float((terms.weights * terms.places).sum())
+
+
+def test_boundary_position_checker_accepts_the_head_and_names_each_mistake():
+    assert exercises.check_boundary_position(_library_boundary_position)
+
+    def posterior(e, t, c, w, sign=-1.0, power=2, normalise=True, expect=True):
+        logits = np.asarray(e) + sign * 0.5 * (np.abs(np.asarray(t) - c) / w) ** power
+        weights = np.exp(logits - (logits.max() if normalise else 0.0))
+        if not expect:
+            return float(np.asarray(t)[np.argmax(logits)])
+        return float((weights * t).sum() / (weights.sum() if normalise else 1.0))
+
+    hard = exercises.check_boundary_position(lambda e, t, c, w: posterior(e, t, c, w, expect=False))
+    assert not hard and "posterior's argmax" in hard.hint
+    plus = exercises.check_boundary_position(lambda e, t, c, w: posterior(e, t, c, w, sign=1.0))
+    assert not plus and "must be subtracted" in plus.hint
+    linear = exercises.check_boundary_position(lambda e, t, c, w: posterior(e, t, c, w, power=1))
+    assert not linear and "squared distance" in linear.hint
+    no_prior = exercises.check_boundary_position(lambda e, t, c, w: posterior(e, t, 0.0, 1e9))
+    assert not no_prior and "left the prior out" in no_prior.hint
+    centre = exercises.check_boundary_position(lambda e, t, c, w: c)
+    assert centre.n_passed == 0 and "centre itself" in centre.hint and "evidence along the ray" in centre.hint
+    unnormalised = exercises.check_boundary_position(lambda e, t, c, w: posterior(e, t, c, w, normalise=False))
+    assert not unnormalised and "sum to 1" in unnormalised.hint
+
+
 def test_balanced_myo_loss_checker_names_each_mistake():
     import torch
 

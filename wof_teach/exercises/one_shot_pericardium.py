@@ -1,4 +1,4 @@
-"""Check the pericardium exercises: the target radius of a ray, the equivalent-ball predictor.
+"""Check the pericardium exercises: a ray's target radius, the equivalent ball, the boundary read-out.
 
 Chapter "One-shot pericardium". Distances along a ray are mm; a mask's volume is mm^3 through
 the affine's voxel volume."""
@@ -92,3 +92,57 @@ def check_equivalent_radius(fn: Callable[..., Any]) -> CheckResult:
                            "(or the lengths of its columns)."))),
     ]
     return run_cases("equivalent_radius", lambda m, a: _scalar(fn(m, a)), cases)
+
+
+def _posterior_mean(evidence: np.ndarray, places: np.ndarray, centre: float, width: float,
+                    sign: float = -1.0, power: int = 2) -> float:
+    """sum_k w_k t_k, w = softmax(evidence + sign * |t - centre|^power / (2 width^power))."""
+    logits = evidence + sign * 0.5 * (np.abs(places - centre) / width) ** power
+    w = np.exp(logits - logits.max())
+    return float((w * places).sum() / w.sum())
+
+
+@checker
+def check_boundary_position(fn: Callable[..., Any]) -> CheckResult:
+    """Check ``fn(evidence (K,), places (K,), centre, width) -> position``: the boundary head's
+    read-out on one ray (nn.BoundaryHead), sum_k w_k t_k with
+    w = softmax(evidence - (t - centre)^2 / (2 width^2)); places, centre, width in ray lengths."""
+    places = (2 * np.arange(16) + 1) / 32.0                       # 1/32, 3/32, .. 31/32
+    flat = np.zeros(16)
+    edge = np.zeros(16)
+    edge[12] = 40.0                                               # a sharp edge at 25/32
+    soft = 1.5 * np.exp(-0.5 * ((places - 0.6) / 0.08) ** 2)     # a faint edge near 0.6
+    cases = [
+        Case("no evidence, prior near the ray's end", (flat, places, 0.9, 0.1),
+             np.array(_posterior_mean(flat, places, 0.9, 0.1)),
+             "With flat evidence the answer is the prior's mean over the places on the ray; near the end "
+             "the Gaussian is cut off, so it lies below the centre 0.9.",
+             known_wrong=((0.9, "the centre itself is the mean of a Gaussian on an endless line; the posterior "
+                                "lives on the ray's places only, and past 31/32 there are none: average "
+                                "sum_k w_k t_k over the places."),
+                          (float(places.mean()), "flat evidence does not mean a flat posterior: the prior "
+                                                 "still weighs each place by exp(-(t - centre)^2 / (2 width^2))."))),
+        Case("a sharp edge, a wide prior", (edge, places, 0.3, 2.0), np.array(_posterior_mean(edge, places, 0.3, 2.0)),
+             "Evidence 40 at place 25/32 outweighs a prior of width 2: the answer is (almost exactly) 25/32.",
+             known_wrong=((0.3, "you returned the prior's centre: the evidence along the ray is left out; add it "
+                                "to the log-prior before the softmax."),)),
+        Case("a faint edge against the prior", (soft, places, 0.4, 0.15), np.array(_posterior_mean(soft, places, 0.4, 0.15)),
+             "Evidence and prior pull apart (edge near 0.6, prior at 0.4): the answer is the posterior's "
+             "mean, between them.",
+             known_wrong=((float(places[np.argmax(soft - 0.5 * ((places - 0.4) / 0.15) ** 2)]),
+                           "that is the posterior's argmax, a single place; take the expectation "
+                           "sum_k w_k t_k, which moves smoothly (and has a gradient) as the logits change."),
+                          (_posterior_mean(soft, places, 0.4, 0.15, sign=1.0),
+                           "the log-prior must be subtracted: -(t - centre)^2 / (2 width^2) is largest at the "
+                           "centre; with + the prior pushes the boundary away from where the graph put it."),
+                          (_posterior_mean(soft, places, 0.4, 0.15, power=1),
+                           "the Gaussian's exponent is the squared distance over width squared, "
+                           "(t - centre)^2 / (2 width^2), not |t - centre| / (2 width)."),
+                          (_posterior_mean(soft, places, 0.0, 1e9),
+                           "you left the prior out: the evidence alone gives softmax(evidence); add "
+                           "-(t - centre)^2 / (2 width^2) to it first."),
+                          (float((np.exp(soft - 0.5 * ((places - 0.4) / 0.15) ** 2) * places).sum()),
+                           "the weights must sum to 1: divide exp(logits) by its sum (a softmax) before "
+                           "weighting the places."))),
+    ]
+    return run_cases("boundary_position", lambda e, t, c, w: _scalar(fn(e, t, c, w)), cases)
