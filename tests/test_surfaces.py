@@ -84,3 +84,62 @@ def test_icosphere_4_onto_a_200_cubed_grid_takes_under_half_a_second():
 def test_voxelize_rejects_a_bad_affine():
     with pytest.raises(ValueError, match="needs a \\(4, 4\\) affine"):
         voxelize(priors.icosphere(1, dtype=torch.float64), np.eye(3), (4, 4, 4))
+
+
+# --- the radii's 1-ring median filter ---------------------------------------------------------
+
+def _rings_by_hand(mesh):
+    """Each vertex's neighbours from the faces, with a plain loop (independent of edge_index)."""
+    rings = [set() for _ in range(mesh.n_vertices)]
+    for a, b, c in mesh.faces.tolist():
+        rings[a] |= {b, c}
+        rings[b] |= {a, c}
+        rings[c] |= {a, b}
+    return rings
+
+
+def test_one_ring_table_lists_each_vertex_then_its_neighbours():
+    from wof_teach.priors import icosphere
+    from wof_teach.surfaces import one_ring_table
+
+    mesh = icosphere(2)
+    table = one_ring_table(mesh)
+    assert table is one_ring_table(mesh)                                  # kept on the mesh
+    for v, ring in enumerate(_rings_by_hand(mesh)):
+        row = table[v].tolist()
+        assert row[0] == v and set(x for x in row[1:] if x < mesh.n_vertices) == ring
+        assert row.count(mesh.n_vertices) == table.shape[1] - 1 - len(ring)
+
+
+def test_ring_median_filter_removes_a_spike_and_keeps_a_smooth_surface():
+    from wof_teach.priors import icosphere
+    from wof_teach.surfaces import ring_median_filter
+
+    mesh = icosphere(3)
+    smooth = 50.0 + 2.0 * mesh.vertices[:, 2].double()                    # (V,) mm, a gentle tilt
+    spiky = smooth.clone()
+    spiky[100] += 12.0                                                     # one ray on a wrong edge
+    out = ring_median_filter(spiky, mesh, 3.0)
+    torch.testing.assert_close(ring_median_filter(smooth, mesh, 3.0), smooth)   # nothing to remove
+    assert abs(float(out[100] - smooth[100])) < 0.5
+    keep = torch.ones(mesh.n_vertices, dtype=torch.bool)
+    keep[100] = False
+    torch.testing.assert_close(out[keep], spiky[keep])
+
+
+def test_ring_median_filter_matches_numpy_medians_on_random_values():
+    from wof_teach.priors import icosphere
+    from wof_teach.surfaces import ring_median_filter
+
+    mesh = icosphere(2)
+    values = torch.randn(mesh.n_vertices, 2, generator=torch.Generator().manual_seed(3), dtype=torch.float64)
+    got = ring_median_filter(values, mesh, 0.5).numpy()
+    for v, ring in enumerate(_rings_by_hand(mesh)):
+        for c in range(2):
+            x = np.sort(values[[v, *ring], c].numpy())
+            lower_median = x[(len(x) - 1) // 2]                           # torch.nanmedian's choice
+            own = float(values[v, c])
+            expected = lower_median if abs(own - lower_median) > 0.5 else own
+            assert got[v, c] == pytest.approx(expected, abs=1e-12)
+    with pytest.raises(ValueError, match="one row per mesh vertex"):
+        ring_median_filter(values[:-1], mesh, 0.5)

@@ -1,6 +1,7 @@
 """Meshes from radii, meshes back to voxel masks on an image grid, and mesh files.
 
-Chapter "Message passing" (first end-to-end fit). Positions are world mm; voxelisation works in
+Chapter "Message passing" (first end-to-end fit); the radii's median filter, chapter "One-shot
+pericardium". Positions are world mm; voxelisation works in
 the image's voxel index space, reached through the affine, so any rotated, anisotropic or
 flipped grid gives the mask that lies under the mesh. Only numpy: no VTK at import or in use.
 """
@@ -31,6 +32,56 @@ def mesh_from_radii(template: Mesh, origins_mm: Tensor, directions: Tensor, radi
     """
     vertices = raycast.vertices_from_radii(origins_mm, directions, radii_mm)          # (V, 3)
     return Mesh(vertices.to(template.vertices.dtype), template.faces)
+
+
+RING_TABLE_KEY = "one_ring_table"    # Mesh.derived key of `one_ring_table`
+
+
+def one_ring_table(mesh: Mesh) -> Tensor:
+    """(V, 1 + D) int64: each vertex, then its neighbours, padded with V (none); D the largest degree.
+
+    Kept on the mesh (`Mesh.derived`), so a template's table is built once. E.g. a triangle
+    (0, 1, 2) gives [[0, 1, 2], [1, 0, 2], [2, 0, 1]].
+    """
+    def build(m: Mesh) -> Tensor:
+        src, dst = m.edge_index                                                     # (E,) each
+        n = m.n_vertices
+        order = torch.argsort(dst * n + src)                                        # by target, then source
+        degree = torch.bincount(dst, minlength=n)                                   # (V,)
+        first = torch.cumsum(degree, 0) - degree                                    # (V,)
+        column = torch.arange(len(dst)) - first[dst[order]]                         # place among p's
+        table = torch.full((n, 1 + int(degree.max())), n, dtype=torch.int64)
+        table[:, 0] = torch.arange(n)
+        table[dst[order], 1 + column] = src[order]
+        return table
+
+    return mesh.derived(RING_TABLE_KEY, build)
+
+
+def ring_median_filter(values: Tensor, mesh: Mesh, threshold: float) -> Tensor:
+    """Replace each value that lies further than `threshold` from its 1-ring median by that median.
+
+    The median runs over the vertex and its neighbours (the lower median where they are an even
+    number, as torch.nanmedian). A ray that caught the wrong edge is one vertex whose radius
+    stands out from all its neighbours': the median removes it and leaves a surface that bends
+    smoothly (a difference below the threshold) as it was.
+
+    Args:
+        values: (V,) or (V, C) per-vertex values, e.g. radii in mm.
+        mesh: the template whose edges define the 1-rings.
+        threshold: same unit as values; 0 replaces every value by its median.
+
+    Returns:
+        Tensor of values' shape and dtype.
+    """
+    if values.shape[0] != mesh.n_vertices:
+        raise ValueError(f"values must have one row per mesh vertex ({mesh.n_vertices}), got {tuple(values.shape)}")
+    table = one_ring_table(mesh).to(values.device)                                 # (V, 1 + D)
+    columns = values.reshape(len(values), -1)                                      # (V, C)
+    padded = torch.cat([columns, columns.new_full((1, columns.shape[1]), float("nan"))])   # row V: none
+    median = padded[table].nanmedian(dim=1).values                                 # (V, 1 + D, C) -> (V, C)
+    far = (columns - median).abs() > threshold
+    return torch.where(far, median, columns).reshape(values.shape)
 
 
 def voxelize(mesh: Mesh, affine: np.ndarray, shape: tuple[int, int, int]) -> np.ndarray:

@@ -30,6 +30,7 @@ from wof_teach.augment import ViewRanges, random_rotation  # noqa: F401  (random
 from wof_teach.model import SphereModel
 from wof_teach.priors import Mesh, icosphere
 from wof_teach.schedule import cycles_steps, lr_factor
+from wof_teach.surfaces import ring_median_filter
 from wof_teach.tasks import SphereTask
 from wof_teach.tasks.pericardium import RadiusTask
 
@@ -63,6 +64,9 @@ class FitConfig:
     offset_hu: float = 0.0
     noise_hu: float = 0.0
     seed: int = 0
+    # prediction: a radius further than this from its 1-ring median becomes the median
+    # (surfaces.ring_median_filter, not in the paper); 0 or less: no filter
+    ring_median_mm: float = 3.0
 
     def __post_init__(self) -> None:
         for name in ("steps", "batch_size", "n_samples", "t_mult"):
@@ -221,12 +225,15 @@ def subject_rays(task: SphereTask, subject: io.Subject, config: FitConfig) -> tu
 @torch.no_grad()
 def predicted_radii(model: SphereModel, task: SphereTask, rays_hu: Tensor, template: Mesh, config: FitConfig,
                     where: str = "subject") -> dict[str, Tensor]:
-    """Surface -> (V,) radii in mm that the fitted `model` gives for rays (V, S) in HU."""
+    """Surface -> (V,) radii in mm that the fitted `model` gives for rays (V, S) in HU, each
+    output (a radius, the LV's thickness) through the 1-ring median filter of config.ring_median_mm."""
     model.eval()
     device = next(model.parameters()).device
     prediction_mm = model(rays_hu.to(device), template).double().cpu() * config.length_mm   # (V, n_outputs)
     if not torch.isfinite(prediction_mm).all():
         raise ValueError(f"{where}: the network gave non-finite radii; does the image hold NaN or inf voxels?")
+    if config.ring_median_mm > 0:
+        prediction_mm = ring_median_filter(prediction_mm, template, config.ring_median_mm)
     return task.radii_mm(prediction_mm)
 
 
