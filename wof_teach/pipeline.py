@@ -49,12 +49,14 @@ INTENSITY_DRAWS = dict(gain_range=(0.75, 1.35), offset_hu=30.0, noise_hu=15.0)
 # numbers are in results/ and the closing notes of issue 12). With the paper's linear read-out,
 # GAT + the 1D encoder led for the pericardium (DSC 0.915 vs 0.862 for GEM-UNet + MAE) and
 # GEM-UNet + MAE with the intensity draws for the LV (cavity 0.848, myocardium 0.660; GEM-CNN +
-# MAE 0.811, 0.617). The boundary read-out (nn.BoundaryHead) then moved both, fatty fold 0:
-# pericardium 0.930 -> 0.967 on 6 unseen phantoms (HD95 8.0 -> 5.4 mm; training scan 0.931 ->
-# 0.982); LV cavity 0.901 (10 unseen, the fold table) -> 0.938 (the first 6 of them; HD95 5.3 ->
-# 3.2 mm), myocardium 0.786 -> 0.888 (5.7 -> 2.8 mm). The fold tables in results/ have the rest.
-DEFAULTS = {"pericardium": FitDefaults("gat", "conv", head="boundary"),
-            "lv-myo": FitDefaults("gem-unet", "mae", head="boundary", intensity=True)}
+# MAE 0.811, 0.617). The boundary read-out (nn.BoundaryHead, --head boundary) is far better on
+# phantoms of the training style (fatty fold 0, 6 unseen: pericardium DSC 0.930 -> 0.974 with the
+# ring median filter, HD95 8.0 -> 2.8 mm; LV cavity 0.901 -> 0.938, myocardium 0.786 -> 0.888)
+# but not yet the default: trained on one fatty phantom it fell below the ball on the lean style
+# (pericardium, 10 unseen lean: DSC 0.764 against the ball's 0.802; the linear read-out 0.854),
+# which tests/test_shipped_fits.py refuses. Issue 12's closing notes have the runs.
+DEFAULTS = {"pericardium": FitDefaults("gat", "conv"),
+            "lv-myo": FitDefaults("gem-unet", "mae", intensity=True)}
 
 
 def default_config(task: SphereTask, *, level: int = DEFAULT_LEVEL, seed: int = 0,
