@@ -82,7 +82,11 @@ class BoundaryHead(nn.Module):
 
     Measured (pericardium, one training phantom, 6 unseen, GAT + 1D encoder, level 3, appendix
     A.3): the linear read-out gives a mean ray error of 2.37 mm on the training scan and DSC 0.931
-    / HD95 9.8 mm, unseen 0.930 / 8.0 mm; this head 0.72 mm, 0.982 / 3.4 mm, unseen 0.969 / 5.7 mm.
+    / HD95 9.8 mm, unseen 0.930 / 8.0 mm; this head 0.72 mm, 0.982 / 2.6 mm, unseen 0.967 / 5.4 mm
+    (0.974 / 2.8 mm after surfaces.ring_median_filter). But the prior stays uninformative (its
+    centre 12 mm off, its width where it started) and the evidence does all the work, so on the
+    lean phantom style, whose boundary looks different, the same fit gave DSC 0.76, below the
+    ball's 0.80 (the linear read-out 0.85-0.88): not the default until that is solved.
 
     Shapes:
         rays (R, S) normalised intensities, prior (R, 2B) -> (R, B) ray lengths.
