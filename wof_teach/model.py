@@ -38,8 +38,7 @@ class SphereModel(nn.Module):
         self.encoder, self.graph, self.head = encoder, graph, head
 
     def forward(self, rays_hu: Tensor, mesh: Mesh) -> Tensor:
-        rays = raycast.normalize_hu(rays_hu, raycast.CT_WINDOW_HU)                # (V, S)
-        y = self.graph(self.encoder(rays), mesh)                                 # (V, C_graph)
+        rays, y = self._graph_outputs(rays_hu, mesh)
         return y if self.head is None else self.head(rays, y)                    # (V, C_out)
 
     def boundary_terms(self, rays_hu: Tensor, mesh: Mesh) -> BoundaryTerms:
@@ -47,8 +46,12 @@ class SphereModel(nn.Module):
         if self.head is None:
             raise ValueError("this model reads its radii out linearly (head 'linear'): it has no "
                              "boundary terms")
+        return self.head.terms(*self._graph_outputs(rays_hu, mesh))
+
+    def _graph_outputs(self, rays_hu: Tensor, mesh: Mesh) -> tuple[Tensor, Tensor]:
+        """The normalised rays (V, S) and the graph network's outputs (V, C_graph) on them."""
         rays = raycast.normalize_hu(rays_hu, raycast.CT_WINDOW_HU)                # (V, S)
-        return self.head.terms(rays, self.graph(self.encoder(rays), mesh))
+        return rays, self.graph(self.encoder(rays), mesh)
 
 
 @dataclass(frozen=True)

@@ -18,7 +18,7 @@ from scipy.sparse.csgraph import connected_components
 from torch import Tensor
 
 from wof_teach import raycast
-from wof_teach.priors import Mesh
+from wof_teach.priors import Mesh, in_edge_table
 
 
 def mesh_from_radii(template: Mesh, origins_mm: Tensor, directions: Tensor, radii_mm: Tensor) -> Mesh:
@@ -44,16 +44,10 @@ def one_ring_table(mesh: Mesh) -> Tensor:
     (0, 1, 2) gives [[0, 1, 2], [1, 0, 2], [2, 0, 1]].
     """
     def build(m: Mesh) -> Tensor:
-        src, dst = m.edge_index                                                     # (E,) each
-        n = m.n_vertices
-        order = torch.argsort(dst * n + src)                                        # by target, then source
-        degree = torch.bincount(dst, minlength=n)                                   # (V,)
-        first = torch.cumsum(degree, 0) - degree                                    # (V,)
-        column = torch.arange(len(dst)) - first[dst[order]]                         # place among p's
-        table = torch.full((n, 1 + int(degree.max())), n, dtype=torch.int64)
-        table[:, 0] = torch.arange(n)
-        table[dst[order], 1 + column] = src[order]
-        return table
+        src = m.edge_index[0]
+        padded_src = torch.cat([src, src.new_full((1,), m.n_vertices)])             # edge E: none
+        neighbours = padded_src[in_edge_table(m.edge_index[1], m.n_vertices)]     # (V, D)
+        return torch.cat([torch.arange(m.n_vertices)[:, None], neighbours], dim=1)
 
     return mesh.derived(RING_TABLE_KEY, build)
 

@@ -24,7 +24,8 @@ from .your_own_data import check_labels_to_masks, check_voxel_to_ras
 
 __all__ = [
     "ATOL_MM", "RTOL", "Case", "CheckResult", "check_attention_aggregation",
-    "check_balanced_myo_loss", "check_boundary_position", "check_cylinder_rings", "check_dice", "check_equivalent_radius",
+    "check_balanced_myo_loss", "check_boundary_position", "check_cylinder_rings", "check_dice",
+    "check_equivalent_radius",
     "check_last_exit", "check_masked_mse", "check_mean_aggregation", "check_nearest_visible",
     "check_nested_radii", "check_output_length", "check_paint_layer", "check_pool_mean",
     "check_ray_ellipsoid_radius", "check_ray_points", "check_ray_sphere_radius",

@@ -22,7 +22,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from wof_teach.priors import Mesh
+from wof_teach.priors import Mesh, in_edge_table
 
 DEFAULT_N_RINGS = 2
 GEOMETRY_KEY = "gem_geometry"  # key of the geometry kept on a Mesh, with the number of rings
@@ -82,28 +82,6 @@ class GemGeometry:
         if key not in kept:
             kept[key] = compute(self)
         return kept[key]
-
-
-def in_edge_table(dst: Tensor, n_vertices: int) -> Tensor:
-    """The edges into each vertex side by side, in edge order, padded with E (no edge).
-
-    Args:
-        dst: (E,) int64 target of each edge.
-        n_vertices: V.
-
-    Returns:
-        (V, D) int64, D the largest in-degree. E.g. targets [1, 0, 1] -> [[1, 3], [0, 2]].
-    """
-    n_edges = dst.shape[0]
-    degree = torch.bincount(dst, minlength=n_vertices)                        # (V,)
-    order = torch.argsort(dst, stable=True)                                   # grouped by target
-    first = torch.cumsum(degree, 0) - degree                                  # e.g. [1, 2] -> [0, 1]
-    target = dst[order]
-    column = torch.arange(n_edges, device=dst.device) - first[target]         # place in its group
-    table = torch.full((n_vertices, int(degree.max()) if n_edges else 0), n_edges,
-                       dtype=torch.int64, device=dst.device)
-    table[target, column] = order
-    return table
 
 
 def anticlockwise_next(mesh: Mesh) -> Tensor:
