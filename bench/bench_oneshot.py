@@ -23,8 +23,7 @@ import torch
 
 from data_synth.cohort import write_subject
 from wof_teach import io, train
-from wof_teach.model import build_model
-from wof_teach.pipeline import DEFAULT_LEVEL, DEFAULTS, MESHES_DIR, default_config, default_spec
+from wof_teach.pipeline import DEFAULT_LEVEL, DEFAULTS, MESHES_DIR, default_config, default_spec, fit_model
 from wof_teach.priors import icosphere
 from wof_teach.surfaces import write_mesh
 from wof_teach.tasks import get_task
@@ -84,13 +83,11 @@ def main() -> None:
     mine = (default.graph, default.encoder, default.head)
     other = ("gat", "conv", "linear") if mine != ("gat", "conv", "linear") else ("gem-unet", "mae", "linear")
     for graph, encoder, head in (mine, other):
-        torch.manual_seed(0)
-        model = build_model(default_spec(task, level=args.level, graph=graph, encoder=encoder, head=head))
-        scan = train.training_scan(io.load_subject(train_dir), task)
-        log = train.fit(model, task, [scan], config)
+        spec = default_spec(task, level=args.level, graph=graph, encoder=encoder, head=head)
+        model, predict_config, log = fit_model(task, [io.load_subject(train_dir)], spec, config)
         fit_min = log.seconds / args.fit_steps * full.steps / 60
         template = icosphere(args.level)
-        runs = [predict_steps_s(model, task, test_dir, config, template, tmp / f"out_{graph}_{head}_{i}")
+        runs = [predict_steps_s(model, task, test_dir, predict_config, template, tmp / f"out_{graph}_{head}_{i}")
                 for i in range(args.repeat + 1)][1:]                                # first: warm-up
         med = {k: float(np.median([r[k] for r in runs])) for k in runs[0]}
         steps = " ".join(f"{med[k]:.2f}" for k in ("load", "rays", "network", "meshes", "masks", "write"))

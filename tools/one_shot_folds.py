@@ -27,6 +27,7 @@ import platform
 import subprocess
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -35,8 +36,7 @@ import torch
 from data_synth.cohort import subject_seeds, write_subject
 from wof_teach import io, metrics, train, voxel_cnn
 from wof_teach.evaluate import score_masks
-from wof_teach.model import build_model
-from wof_teach.pipeline import DEFAULT_LEVEL, DEFAULTS, default_config, default_spec
+from wof_teach.pipeline import DEFAULT_LEVEL, DEFAULTS, HARMONIC_MM, default_config, default_spec, fit_model
 from wof_teach.priors import icosphere
 from wof_teach.tasks import get_task
 
@@ -66,8 +66,10 @@ def git_commit() -> str:
 
 
 def model_name(defaults) -> str:
-    """A fold table's row name for pipeline.FitDefaults: graph:encoder, then :head unless linear."""
-    return f"{defaults.graph}:{defaults.encoder}" + ("" if defaults.head == "linear" else f":{defaults.head}")
+    """A fold table's row name for pipeline.FitDefaults: graph:encoder, then :head unless linear,
+    then :harmonic when the prediction's harmonic filter is on."""
+    head = "" if defaults.head == "linear" and not defaults.harmonic_mm else f":{defaults.head}"
+    return f"{defaults.graph}:{defaults.encoder}{head}" + (":harmonic" if defaults.harmonic_mm else "")
 
 
 def phantom_folders(cache: Path, style: str, cohort_seed: int, n: int, spacing_mm: float | None) -> list[Path]:
@@ -99,28 +101,38 @@ def run_fold(task_name: str, model: str, train_dir: Path, test_dirs: list[Path],
     task = get_task(task_name)
     if model == VOXEL_CNN:
         return run_voxel_fold(task, train_dir, test_dirs, args, seed)
-    graph, encoder, head = (model.split(":") + ["linear"])[:3]          # e.g. gat:conv:boundary
+    parts = model.split(":")                                    # e.g. gat:conv:boundary:harmonic
+    graph, encoder = parts[:2]
+    head, filters = (parts[2] if len(parts) > 2 else "linear"), (parts[3] if len(parts) > 3 else "")
+    if filters not in ("", "harmonic"):
+        raise SystemExit(f"--models {model}: the fourth part may only be 'harmonic'")
     spec = default_spec(task, level=args.level, graph=graph, encoder=encoder, head=head)
     config = default_config(task, level=args.level, seed=seed, steps=args.steps,
-                            intensity=None if args.intensity == "default" else args.intensity == "on")
+                            intensity=None if args.intensity == "default" else args.intensity == "on",
+                            harmonic_mm=HARMONIC_MM if filters == "harmonic" else 0.0)
     train_subject = io.load_subject(train_dir)
-    torch.manual_seed(seed)
-    net = build_model(spec)
-    log = train.fit(net, task, [train.training_scan(train_subject, task)], config)
+    net, config, log = fit_model(task, [train_subject], spec, config)
     template = icosphere(args.level)
     t0 = time.perf_counter()
     own = scores(train.predict(net, task, train_subject, config, template=template).masks, train_subject)
-    tests, trivial, checks = [], [], []
+    tests, trivial, checks, unfiltered = [], [], [], []
+    plain = replace(config, harmonic_mm=0.0)              # the same fit without the harmonic filter
     for d in test_dirs:
         subject = io.load_subject(d)
         prediction = train.predict(net, task, subject, config, template=template)
         tests.append(scores(prediction.masks, subject))
         trivial.append(scores(trivial_masks(task, train_subject, subject), subject))
         checks.append(mesh_checks(prediction))
-    return {"train": train_dir.name, "model": model, "seed": seed, "fit_seconds": log.seconds,
-            "predict_seconds_per_subject": (time.perf_counter() - t0) / (len(test_dirs) + 1),
-            "final_loss_mm": float(np.mean(log.losses[-10:])), "own_scan": own, "test": tests,
-            "trivial": trivial, "mesh_checks": checks, "test_subjects": [d.name for d in test_dirs]}
+        if config.harmonic_mm > 0:
+            unfiltered.append(scores(train.predict(net, task, subject, plain, template=template).masks, subject))
+    seconds = (time.perf_counter() - t0) / (len(test_dirs) + 1)
+    fold = {"train": train_dir.name, "model": model, "seed": seed, "fit_seconds": log.seconds,
+            "predict_seconds_per_subject": seconds, "final_loss_mm": float(np.mean(log.losses[-10:])),
+            "own_scan": own, "test": tests, "trivial": trivial, "mesh_checks": checks,
+            "test_subjects": [d.name for d in test_dirs], "harmonic_degrees": list(config.harmonic_degrees)}
+    if unfiltered:                    # what the filter adds
+        fold["test_unfiltered"] = unfiltered
+    return fold
 
 
 def run_voxel_fold(task, train_dir: Path, test_dirs: list[Path], args, seed: int) -> dict:
@@ -177,7 +189,10 @@ def markdown(result: dict) -> str:
              "|---|---|---|---|---|---|---|---|"]
     for style, by_model in result["styles"].items():
         for model, folds in by_model.items():
-            for key, label in (("test", "unseen"), ("trivial", "trivial ball"), ("own_scan", "own training scan")):
+            for key, label in (("test", "unseen"), ("test_unfiltered", "unseen, no harmonic filter"),
+                               ("trivial", "trivial ball"), ("own_scan", "own training scan")):
+                if not all(key in f for f in folds):
+                    continue
                 for structure, ms in summary(folds, key).items():
                     cells = [f"{ms[m][0]:.3f} ({ms[m][1]:.3f})" if m == "dsc" else f"{ms[m][0]:.2f} ({ms[m][1]:.2f})"
                              for m in ("dsc", "assd_mm", "hd95_mm")]

@@ -11,7 +11,7 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, NamedTuple, Sequence
+from typing import Any, Callable, NamedTuple, Sequence
 
 import torch
 from tqdm.auto import tqdm
@@ -23,7 +23,7 @@ from wof_teach.priors import icosphere
 from wof_teach.surfaces import MESH_FORMATS, write_mesh
 from wof_teach.tasks import SphereTask, get_task
 from wof_teach.schedule import cycles_steps
-from wof_teach.train import FitConfig, fit, paper_config, predict, training_scan
+from wof_teach.train import FitConfig, FitLog, fit, paper_config, predict, training_scan, with_harmonic_degrees
 
 MESHES_DIR = "meshes"
 # CPU trade-off: a level-4 step (2562 rays) costs ~5x a level-3 step (642 rays); the paper uses 4.
@@ -40,7 +40,12 @@ class FitDefaults:
     prior_width: float = PRIOR_WIDTH  # the boundary head's prior width, ray lengths
     steps: int = train.PAPER_WARMUP + cycles_steps(train.PAPER_T0, train.PAPER_T_MULT, train.PAPER_CYCLES)
     intensity: bool = False          # add INTENSITY_DRAWS to the paper's augmentation
+    harmonic_mm: float = 0.0         # train.FitConfig.harmonic_mm: the harmonic filter's threshold
 
+
+# The harmonic filter's threshold, mm (train.FitConfig.harmonic_mm; sphere_functions): a radius
+# further than this from the robust spherical-harmonic fit of the whole shape becomes the fit.
+HARMONIC_MM = 3.0
 
 # Intensity draws (not in the paper): contrast gain 0.75-1.35 about 0 HU, offset +-30 HU, noise
 # up to 15 HU. Without them an LV fit on a scan with 360 HU blood put the endocardium ~25 mm
@@ -64,7 +69,7 @@ INTENSITY_DRAWS = dict(gain_range=(0.75, 1.35), offset_hu=30.0, noise_hu=15.0)
 # ball on the lean style (pericardium DSC 0.764 vs 0.802), which tests/test_shipped_fits.py
 # refuses.
 DEFAULTS = {"pericardium": FitDefaults("gat", "conv", head="boundary", prior_width=0.02,
-                                       intensity=True),
+                                       intensity=True, harmonic_mm=HARMONIC_MM),
             "lv-myo": FitDefaults("gem-unet", "mae", head="boundary", intensity=True)}
 
 
@@ -83,7 +88,8 @@ def default_config(task: SphereTask, *, level: int = DEFAULT_LEVEL, seed: int = 
     defaults = DEFAULTS[task.name]
     use_intensity = defaults.intensity if intensity is None else intensity
     return paper_config(task, level=level, seed=seed, steps=steps or defaults.steps,
-                        **(INTENSITY_DRAWS if use_intensity else {}), **changes)
+                        **{"harmonic_mm": defaults.harmonic_mm, **(INTENSITY_DRAWS if use_intensity else {}),
+                           **changes})
 
 
 class FitResult(NamedTuple):
@@ -118,9 +124,6 @@ def fit_checkpoint(task_name: str, train_paths: Sequence[str | Path], out: str |
     if not train_paths:
         raise ValueError("--train: name at least one annotated subject folder")
     subjects = [io.load_subject(p, require=[*task.structures, task.landmark]) for p in train_paths]
-    scans = [training_scan(s, task) for s in subjects]
-    torch.manual_seed(seed)
-    model = build_model(spec).to(_device())
     bar = tqdm(total=config.steps, desc=f"wof fit {task.name}", unit="step", disable=not progress)
 
     def advance(step: int, loss_mm: float) -> None:
@@ -128,7 +131,7 @@ def fit_checkpoint(task_name: str, train_paths: Sequence[str | Path], out: str |
         bar.update()
 
     try:
-        log = fit(model, task, scans, config, advance)
+        model, config, log = fit_model(task, subjects, spec, config, advance)
     finally:
         bar.close()
     record = {"format": checkpoint.FORMATS["fit"], "task": task.name, "model_spec": spec.to_record(),
@@ -137,6 +140,21 @@ def fit_checkpoint(task_name: str, train_paths: Sequence[str | Path], out: str |
                            "seconds": log.seconds, "torch": str(torch.__version__)},
               "provenance": dict(provenance or {})}
     return FitResult(checkpoint.save_checkpoint(record, out), log.losses, log.seconds)
+
+
+def fit_model(task: SphereTask, subjects: Sequence[io.Subject], spec: ModelSpec, config: FitConfig,
+              progress: Callable[[int, float], None] | None = None) -> tuple[SphereModel, FitConfig, FitLog]:
+    """Build the network of `spec` (weights seeded by config.seed), train it on `subjects`, and
+    read the prediction settings that come from the training scans (train.with_harmonic_degrees).
+
+    Returns:
+        The trained model (on _device()), the config to predict with, and the fit's log.
+    """
+    scans = [training_scan(s, task) for s in subjects]
+    torch.manual_seed(config.seed)
+    model = build_model(spec).to(_device())
+    log = fit(model, task, scans, config, progress)
+    return model, with_harmonic_degrees(task, scans, config), log
 
 
 def shipped_fit(task_name: str) -> Path:

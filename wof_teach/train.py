@@ -30,6 +30,7 @@ from wof_teach.augment import ViewRanges, random_rotation  # noqa: F401  (random
 from wof_teach.model import SphereModel
 from wof_teach.priors import Mesh, icosphere
 from wof_teach.schedule import cycles_steps, lr_factor
+from wof_teach.sphere_functions import harmonic_filter, smallest_harmonic_degree
 from wof_teach.surfaces import ring_median_filter
 from wof_teach.tasks import SphereTask
 from wof_teach.tasks.pericardium import RadiusTask
@@ -70,6 +71,13 @@ class FitConfig:
     # a boundary head's loss adds this times the task's loss on its prior alone (the graph's
     # own prediction, BoundaryHead.prior_outputs), so that the prior carries the shape
     prior_weight: float = 1.0
+    # prediction: each output further than harmonic_mm from its robust spherical-harmonic fit
+    # of degree harmonic_degrees[output] becomes the fit (sphere_functions.harmonic_filter, not
+    # in the paper); the degrees are read off the training scans (with_harmonic_degrees: the
+    # smallest that replaces at most harmonic_max_replaced of their reference rays). 0: off
+    harmonic_mm: float = 0.0
+    harmonic_max_replaced: float = 0.01
+    harmonic_degrees: tuple[int, ...] = ()
 
     def __post_init__(self) -> None:
         for name in ("steps", "batch_size", "n_samples", "t_mult"):
@@ -78,6 +86,9 @@ class FitConfig:
         if not (self.learning_rate > 0 and self.step_mm > 0 and self.warmup_steps >= 0):
             raise ValueError(f"learning_rate and step_mm must be positive and warmup_steps at least 0, "
                              f"got {self.learning_rate}, {self.step_mm}, {self.warmup_steps}")
+        if not (0 <= self.harmonic_max_replaced < 1 and all(d >= 0 for d in self.harmonic_degrees)):
+            raise ValueError(f"harmonic_max_replaced must lie in [0, 1) and harmonic_degrees be at least 0, "
+                             f"got {self.harmonic_max_replaced}, {self.harmonic_degrees}")
         self.views                                           # checks the augmentation ranges
 
     @property
@@ -95,7 +106,8 @@ class FitConfig:
 
     @classmethod
     def from_record(cls, record: dict[str, Any]) -> FitConfig:
-        tuples = {k: tuple(record[k]) for k in ("betas", "scale_range", "gain_range") if k in record}
+        tuples = {k: tuple(record[k]) for k in ("betas", "scale_range", "gain_range", "harmonic_degrees")
+                  if k in record}
         return cls(**{**record, **tuples})
 
 
@@ -241,7 +253,29 @@ def predicted_radii(model: SphereModel, task: SphereTask, rays_hu: Tensor, templ
         raise ValueError(f"{where}: the network gave non-finite radii; does the image hold NaN or inf voxels?")
     if config.ring_median_mm > 0:
         prediction_mm = ring_median_filter(prediction_mm, template, config.ring_median_mm)
+    if config.harmonic_mm > 0 and config.harmonic_degrees:
+        prediction_mm = harmonic_filter(prediction_mm, template, config.harmonic_degrees, config.harmonic_mm)
     return task.radii_mm(prediction_mm)
+
+
+def with_harmonic_degrees(task: SphereTask, scans: Sequence[TrainingScan], config: FitConfig) -> FitConfig:
+    """`config` with harmonic_degrees read off the training scans (when harmonic_mm > 0).
+
+    For each output, the smallest degree whose harmonic filter replaces at most
+    config.harmonic_max_replaced of a scan's reference values along the untouched rays
+    (sphere_functions.smallest_harmonic_degree), the largest over the scans: the smoothest shape
+    the annotations allow, learnt from them like the weights.
+    """
+    if config.harmonic_mm <= 0:
+        return config
+    template = icosphere(config.level, dtype=torch.float64)
+    chosen = []
+    for scan in scans:
+        origins, directions = raycast.template_rays(template, scan.seed_mm)
+        target_mm = task.targets_mm(scan.masks, origins, directions, config.length_mm, TARGET_STEP_MM)
+        chosen.append(smallest_harmonic_degree(target_mm[:, :task.n_outputs], template, config.harmonic_mm,
+                                               config.harmonic_max_replaced))
+    return replace(config, harmonic_degrees=tuple(max(d) for d in zip(*chosen)))
 
 
 def predict(model: SphereModel, task: SphereTask, subject: io.Subject, config: FitConfig,
