@@ -190,3 +190,40 @@ def test_an_interrupted_predict_leaves_nothing_behind(model_path, subjects, tmp_
     with pytest.raises(KeyboardInterrupt):
         pipeline.predict_folders(model_path, subjects, tmp_path / "out", progress=False)
     assert list(tmp_path.iterdir()) == []
+
+
+def test_pericardium_fit_reads_its_harmonic_degree_off_the_training_scan(subjects, tmp_path):
+    from wof_teach.sphere_functions import harmonic_filter
+
+    out = tmp_path / "peri.pt"
+    assert cli.main(["fit", "--task", "pericardium", "--train", str(subjects[0]), "--out", str(out),
+                     "--level", "2", "--steps", "2", "--no-progress"]) == 0
+    fitted = pipeline.load_fitted(out)
+    assert fitted.config.harmonic_mm == pipeline.HARMONIC_MM
+    (degree,) = fitted.config.harmonic_degrees
+    # the defining property, on the training scan's reference radii: the chosen degree changes
+    # at most 1% of them, one degree less changes more
+    task, config = fitted.task, fitted.config
+    origins, directions, _ = train.subject_rays(task, io.load_subject(subjects[0]), config)
+    scan = train.training_scan(io.load_subject(subjects[0]), task)
+    reference = task.targets_mm(scan.masks, origins, directions, config.length_mm, train.TARGET_STEP_MM)[:, 0]
+    template = pipeline.icosphere(config.level, dtype=torch.float64)
+
+    def changed(d: int) -> float:
+        return float((harmonic_filter(reference, template, d, config.harmonic_mm) != reference).double().mean())
+
+    assert changed(degree) <= config.harmonic_max_replaced and (degree == 2 or changed(degree - 1) > 0.01)
+    # prediction: the filter applied to the unfiltered radii
+    subject = io.load_subject(subjects[1])
+    _, _, rays = train.subject_rays(task, subject, config)
+    plain = train.predicted_radii(fitted.model, task, rays, pipeline.icosphere(config.level), replace(config, harmonic_mm=0.0))
+    filtered = train.predicted_radii(fitted.model, task, rays, pipeline.icosphere(config.level), config)
+    expected = harmonic_filter(plain["pericardium"], pipeline.icosphere(config.level), degree, config.harmonic_mm)
+    torch.testing.assert_close(filtered["pericardium"], expected.clamp(min=0.0))
+
+
+def test_a_harmonic_filter_without_its_degrees_is_refused_not_skipped(model_path, subjects):
+    fitted = pipeline.load_fitted(model_path)
+    config = replace(fitted.config, harmonic_mm=3.0, harmonic_degrees=())
+    with pytest.raises(ValueError, match="with_harmonic_degrees"):
+        train.predict(fitted.model, fitted.task, io.load_subject(subjects[1]), config)

@@ -34,13 +34,17 @@ def test_one_shot_folds_quick_writes_its_table(tmp_path):
 def test_one_shot_folds_quick_runs_the_voxel_cnn_beside_a_sphere_model(tmp_path):
     out = tmp_path / "folds.json"
     run(["tools/one_shot_folds.py", "--quick", "--task", "pericardium", "--styles", "fatty",
-         "--models", "voxel-cnn", "gat:conv", "--threads", "1", "--cache", str(tmp_path / "cache"),
-         "--out", str(out)])
+         "--models", "voxel-cnn", "gat:conv", "gat:conv:boundary:harmonic", "--threads", "1",
+         "--cache", str(tmp_path / "cache"), "--out", str(out)])
     styles = json.loads(out.read_text())["styles"]["fatty"]
+    harmonic = styles["gat:conv:boundary:harmonic"][0]                 # the default row, filter named
+    assert len(harmonic["harmonic_degrees"]) == 1 and len(harmonic["test_unfiltered"]) == 2
+    assert "test_unfiltered" not in styles["gat:conv"][0]
     voxel = styles["voxel-cnn"][0]
     assert voxel["voxel_config"]["structures"] == ["pericardium"] and len(voxel["test"]) == 2
     assert 0.0 <= voxel["test"][0]["pericardium"]["dsc"] <= 1.0
-    assert "| fatty | voxel-cnn | unseen | pericardium |" in out.with_suffix(".md").read_text()
+    table = out.with_suffix(".md").read_text()
+    assert "| fatty | voxel-cnn | unseen | pericardium |" in table and "unseen, no harmonic filter" in table
 
 
 def test_bench_oneshot_prints_both_networks():
@@ -58,6 +62,7 @@ def test_make_fit_checkpoints_quick_stores_its_unseen_scores_and_commit(tmp_path
     provenance = record["provenance"]
     assert provenance["script"] == "tools/make_fit_checkpoints.py" and provenance["commit"]
     assert provenance["settings"]["steps"] == 2 and set(provenance["unseen"]) == {"fatty", "lean"}
+    assert record["config"]["harmonic_mm"] > 0 and len(record["config"]["harmonic_degrees"]) == 1
     row = provenance["unseen"]["lean"][0]
     assert set(row["model"]["pericardium"]) == {"dice", "assd_mm", "hd95_mm"}
     assert 0.0 < row["trivial"]["pericardium"]["dice"] < 1.0

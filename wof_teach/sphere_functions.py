@@ -106,7 +106,9 @@ def smallest_harmonic_degree(values: Tensor, template: Mesh, threshold: float, m
                              degrees: Sequence[int] = range(2, 13)) -> tuple[int, ...]:
     """Per column, the smallest degree whose harmonic_filter replaces at most a `max_replaced`
     fraction of the values (e.g. 0.01 of a training scan's reference radii): as smooth a shape
-    as the annotated one allows. The largest degree tried when none does.
+    as the annotated one allows. The largest degree tried when none does. Only degrees with at
+    most half as many coefficients, (degree + 1)^2, as the template has vertices are tried (a
+    fit with as many would pass through every value); 0 (no filter) when none is.
 
     Args:
         values: (V,) or (V, C), e.g. the reference radii of a training scan, mm.
@@ -116,9 +118,10 @@ def smallest_harmonic_degree(values: Tensor, template: Mesh, threshold: float, m
         degrees: tried in increasing order.
     """
     columns = values.reshape(len(values), -1)
+    allowed = [d for d in degrees if (d + 1) ** 2 <= template.n_vertices // 2] or [0]
     chosen = []
     for v in columns.T:
-        for degree in degrees:
+        for degree in allowed:
             replaced = (harmonic_filter(v, template, degree, threshold) != v).double().mean()
             if replaced <= max_replaced:
                 break

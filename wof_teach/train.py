@@ -253,7 +253,11 @@ def predicted_radii(model: SphereModel, task: SphereTask, rays_hu: Tensor, templ
         raise ValueError(f"{where}: the network gave non-finite radii; does the image hold NaN or inf voxels?")
     if config.ring_median_mm > 0:
         prediction_mm = ring_median_filter(prediction_mm, template, config.ring_median_mm)
-    if config.harmonic_mm > 0 and config.harmonic_degrees:
+    if config.harmonic_mm > 0:
+        if len(config.harmonic_degrees) != task.n_outputs:
+            raise ValueError(f"config.harmonic_mm is {config.harmonic_mm} but harmonic_degrees is "
+                             f"{config.harmonic_degrees}: read them off the training scans with "
+                             "train.with_harmonic_degrees (pipeline.fit_model does), or set harmonic_mm=0")
         prediction_mm = harmonic_filter(prediction_mm, template, config.harmonic_degrees, config.harmonic_mm)
     return task.radii_mm(prediction_mm)
 
