@@ -45,6 +45,11 @@ class FitDefaults:
 
 # The harmonic filter's threshold, mm (train.FitConfig.harmonic_mm; sphere_functions): a radius
 # further than this from the robust spherical-harmonic fit of the whole shape becomes the fit.
+# Chosen on a development cohort (data_synth cohort seed 2424, 6 phantoms per style, used by no
+# fold table) with the shipped checkpoints of 8eb9271 / 6b127b8, trained on one fatty phantom:
+# pericardium fatty DSC 0.968 -> 0.978, HD95 6.32 -> 3.22 mm; lean 0.908 -> 0.922, 10.49 -> 6.77
+# mm (the degree read off the training scan: 6; degrees 4-5 did better on lean, 7-8 worse on
+# both). LV cavity fatty HD95 3.78 -> 4.06, lean 9.53 -> 9.29 mm: no clear gain, so off there.
 HARMONIC_MM = 3.0
 
 # Intensity draws (not in the paper): contrast gain 0.75-1.35 about 0 HU, offset +-30 HU, noise
