@@ -227,3 +227,14 @@ def test_a_harmonic_filter_without_its_degrees_is_refused_not_skipped(model_path
     config = replace(fitted.config, harmonic_mm=3.0, harmonic_degrees=())
     with pytest.raises(ValueError, match="with_harmonic_degrees"):
         train.predict(fitted.model, fitted.task, io.load_subject(subjects[1]), config)
+
+
+def test_fit_harmonic_mm_turns_the_filter_off_or_names_a_bad_value(subjects, tmp_path, capsys):
+    out = tmp_path / "peri_off.pt"
+    assert cli.main(["fit", "--task", "pericardium", "--train", str(subjects[0]), "--out", str(out),
+                     "--level", "2", "--steps", "1", "--harmonic-mm", "0", "--no-progress"]) == 0
+    config = pipeline.load_fitted(out).config
+    assert config.harmonic_mm == 0.0 and config.harmonic_degrees == ()
+    err = fail(capsys, ["fit", "--task", "pericardium", "--train", str(subjects[0]),
+                        "--out", str(tmp_path / "bad.pt"), "--harmonic-mm", "-1", "--no-progress"])
+    assert "--harmonic-mm -1" in err and not (tmp_path / "bad.pt").exists()

@@ -149,10 +149,13 @@ def fit(args: argparse.Namespace) -> int:
     """Fit a one-shot model on annotated subject folders and write its checkpoint."""
     from wof_teach import pipeline
 
+    if args.harmonic_mm is not None and args.harmonic_mm < 0:
+        raise ValueError(f"--harmonic-mm {args.harmonic_mm}: give a threshold in mm, or 0 for no filter")
+    extra = {} if args.harmonic_mm is None else {"harmonic_mm": args.harmonic_mm}
     result = pipeline.fit_checkpoint(args.task, args.train, args.out, graph=args.model,
                                      encoder=args.encoder, head=args.head, level=args.level,
-                                     steps=args.steps,
-                                     seed=args.seed, progress=not args.no_progress)
+                                     steps=args.steps, seed=args.seed,
+                                     progress=not args.no_progress, **extra)
     print(f"wof fit: {args.task}, {len(result.losses)} steps in {result.seconds / 60:.1f} min, "
           f"last loss {result.losses[-1]:.2f} mm; wrote {result.path}")
     return EXIT_OK
@@ -250,6 +253,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--steps", type=int, help="optimiser steps of 10 views (default: the task's; "
                                               "appendix A.3 is 280)")
     p.add_argument("--seed", type=int, default=0, help="seed of the weights and of every view")
+    p.add_argument("--harmonic-mm", type=float, metavar="MM",
+                   help="prediction's harmonic filter: radii further than MM from a robust smooth fit "
+                        "of the shape become the fit (sphere_functions; 0: off); default: the task's, "
+                        "pipeline.DEFAULTS (3 for the pericardium, off for the LV)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(run=fit)
 
