@@ -47,7 +47,8 @@ def check_ray_sphere_radius(fn: Callable[..., Any]) -> CheckResult:
              _ray_sphere_radius(np.array([1.0, -2.0, 0.5]), random_dirs, np.array([0.0, 1.0, 0.0]), 9.0),
              "Handle all R rays at once: directions is (R, 3), the answer (R,)."),
     ]
-    return run_cases("ray_sphere_radius", fn, cases)
+    return run_cases("ray_sphere_radius", on_copies(fn, ("seed_mm", "directions", "center_mm", "radius_mm")),
+                     cases)
 
 
 def _ellipsoid_exit_bisect(seed_mm: np.ndarray, directions: np.ndarray, center_mm: np.ndarray,

@@ -10,6 +10,7 @@ from typing import Any, Callable
 import numpy as np
 
 from .core import Case, CheckResult, _scalar, checker, run_cases
+from .inputs import on_copies
 
 
 @checker
@@ -40,7 +41,8 @@ def check_dice(fn: Callable[..., Any]) -> CheckResult:
              known_wrong=((2 * 4 * 255 / (8 + 8 * 255), "you summed the mask values, not the voxels: "
                                                          "convert to bool first."),)),
     ]
-    return run_cases("dice", lambda p, r: _scalar(fn(p, r)), cases)
+    checked = on_copies(fn, ("prediction", "reference"))
+    return run_cases("dice", lambda p, r: _scalar(checked(p, r)), cases)
 
 
 @checker
@@ -80,8 +82,10 @@ def check_triangle_quality(fn: Callable[..., Any]) -> CheckResult:
              "Work in 3D: the angle at a corner is atan2(|u x v|, u . v) of its two edge vectors, the "
              "area is half |u x v|."),
     ]
+    checked = on_copies(fn, ("a", "b", "c"))
+
     def answer(a, b, c):
-        out = fn(a, b, c)
+        out = checked(a, b, c)
         return None if out is None else np.array([float(v) for v in out])
 
     return run_cases("triangle_quality", answer, cases)

@@ -10,6 +10,7 @@ from typing import Any, Callable
 import numpy as np
 
 from .core import Case, CheckResult, checker, run_cases
+from .inputs import on_copies
 
 
 @checker
@@ -35,7 +36,7 @@ def check_pool_mean(fn: Callable[..., Any]) -> CheckResult:
         Case("random, 3 channels", (xr, pr, 7), ref(xr, pr, 7).numpy(),
              "Sum with index_add_ over `parent`, count with torch.bincount(parent, minlength=n_coarse)."),
     ]
-    return run_cases("pool_mean", fn, cases)
+    return run_cases("pool_mean", on_copies(fn, ("x", "parent", "n_coarse")), cases)
 
 
 @checker
@@ -63,4 +64,4 @@ def check_unpool_vectors(fn: Callable[..., Any]) -> CheckResult:
         Case("random", (yr, pr, gr), rotate_features(yr[pr], -gr).numpy(),
              "Gather y[parent], then turn each (cos 1, sin 1) pair by -transport_rad."),
     ]
-    return run_cases("unpool_vectors", fn, cases)
+    return run_cases("unpool_vectors", on_copies(fn, ("y", "parent", "transport_rad")), cases)

@@ -9,6 +9,7 @@ from typing import Any, Callable
 import numpy as np
 
 from .core import Case, CheckResult, _scalar, checker, run_cases
+from .inputs import on_copies
 
 
 @checker
@@ -52,7 +53,8 @@ def check_balanced_myo_loss(fn: Callable[..., Any]) -> CheckResult:
         Case("twelve random rays", as_torch(rand_p, rand_r, MIN_WALL_MM), np.array(library(rand_p, rand_r)),
              "mean(|t - ref|[ref >= min_wall]) + mean(t[ref < min_wall]), each 0 without rays."),
     ]
-    return run_cases("balanced_myo_loss", lambda t, r, m: _scalar(fn(t, r, m)), cases)
+    checked = on_copies(fn, ("thickness", "reference", "min_wall_mm"))
+    return run_cases("balanced_myo_loss", lambda t, r, m: _scalar(checked(t, r, m)), cases)
 
 
 @checker
@@ -96,8 +98,10 @@ def check_nested_radii(fn: Callable[..., Any]) -> CheckResult:
              "r_in = max(raw_0, 0); t = |raw_1|, set to 0 where below min_wall_mm; return [r_in, r_in + t]."),
     ]
 
+    checked = on_copies(fn, ("raw", "min_wall_mm"))
+
     def as_array(r, m):
-        out = fn(r, m)
+        out = checked(r, m)
         if isinstance(out, (tuple, list)):
             out = torch.stack([torch.as_tensor(o, dtype=torch.float64) for o in out], 1)
         return out

@@ -10,6 +10,7 @@ from typing import Any, Callable
 import numpy as np
 
 from .core import Case, CheckResult, _scalar, checker, run_cases
+from .inputs import on_copies
 
 
 @checker
@@ -54,7 +55,8 @@ def check_last_exit(fn: Callable[..., Any]) -> CheckResult:
                           (8.0, "the last sample is at (S - 1) x step = 6 mm (the first is at t = 0), "
                                 "not S x step = 8 mm."))),
     ]
-    return run_cases("last_exit", lambda v, s: _scalar(fn(v, s)), cases)
+    checked = on_copies(fn, ("values", "step_mm"))
+    return run_cases("last_exit", lambda v, s: _scalar(checked(v, s)), cases)
 
 
 @checker
@@ -91,7 +93,8 @@ def check_equivalent_radius(fn: Callable[..., Any]) -> CheckResult:
                            "the diagonal of a turned affine is not the voxel size: use |det A[:3, :3]| "
                            "(or the lengths of its columns)."))),
     ]
-    return run_cases("equivalent_radius", lambda m, a: _scalar(fn(m, a)), cases)
+    checked = on_copies(fn, ("mask", "affine"))
+    return run_cases("equivalent_radius", lambda m, a: _scalar(checked(m, a)), cases)
 
 
 def _posterior_mean(evidence: np.ndarray, places: np.ndarray, centre: float, width: float,
@@ -145,4 +148,5 @@ def check_boundary_position(fn: Callable[..., Any]) -> CheckResult:
                            "the weights must sum to 1: divide exp(logits) by its sum (a softmax) before "
                            "weighting the places."))),
     ]
-    return run_cases("boundary_position", lambda e, t, c, w: _scalar(fn(e, t, c, w)), cases)
+    checked = on_copies(fn, ("evidence", "places", "centre", "width"))
+    return run_cases("boundary_position", lambda e, t, c, w: _scalar(checked(e, t, c, w)), cases)

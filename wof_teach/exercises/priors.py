@@ -10,6 +10,7 @@ from typing import Any, Callable
 import numpy as np
 
 from .core import Case, CheckResult, checker, run_cases
+from .inputs import on_copies
 
 
 @checker
@@ -58,7 +59,7 @@ def check_subdivide(fn: Callable[..., Any]) -> CheckResult:
         Case("every vertex on the unit sphere", args, np.ones(42),
              "Project the midpoints back onto the sphere by normalising them.", norms),
     ]
-    return run_cases("subdivide", fn, cases)
+    return run_cases("subdivide", on_copies(fn, ("vertices", "faces")), cases)
 
 
 def _rings_mm(level: int, n_rings: int, ring_spacing_mm: float, radius_mm: float,

@@ -41,7 +41,7 @@ def check_ray_points(fn: Callable[..., Any]) -> CheckResult:
              "The answer is (R, n_samples, 3) = (2, 4, 3): if you got (4, 2, 3), you swapped R and "
              "n_samples; broadcast origins[:, None] with t[None, :, None] * directions[:, None]."),
     ]
-    return run_cases("ray_points_mm", fn, cases)
+    return run_cases("ray_points_mm", on_copies(fn, ("origins", "directions", "n_samples", "step_mm")), cases)
 
 
 def _to_index(affine: np.ndarray, points_mm: np.ndarray) -> np.ndarray:

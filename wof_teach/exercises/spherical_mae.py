@@ -10,6 +10,7 @@ from typing import Any, Callable
 import numpy as np
 
 from .core import Case, CheckResult, checker, run_cases
+from .inputs import on_copies
 
 
 @checker
@@ -35,7 +36,8 @@ def check_masked_mse(fn: Callable[..., Any]) -> CheckResult:
              "Average the squared error over samples per ray, then over the hidden rays of every "
              "sample in the batch: err[hidden].mean()."),
     ]
-    return run_cases("masked_mse", lambda p, t, h: np.array(float(fn(p, t, h))), cases)
+    checked = on_copies(fn, ("prediction", "target", "hidden"))
+    return run_cases("masked_mse", lambda p, t, h: np.array(float(checked(p, t, h))), cases)
 
 
 @checker
@@ -62,4 +64,4 @@ def check_nearest_visible(fn: Callable[..., Any]) -> CheckResult:
              "Nearest on the sphere = largest dot product directions @ directions[visible].T; "
              "gather the visible rays at the argmax."),
     ]
-    return run_cases("nearest_visible", fn, cases)
+    return run_cases("nearest_visible", on_copies(fn, ("rays", "directions", "visible_ids")), cases)

@@ -111,4 +111,5 @@ def check_stenosis_profile(fn: Callable[..., Any]) -> CheckResult:
              1 - 0.55 * np.where(np.abs(arc - 12.5) < 3.0, np.cos(np.pi * (arc - 12.5) / 6.0) ** 2, 0.0),
              "Work on the whole (N,) array at once; use np.where for inside/outside."),
     ]
-    return run_cases("stenosis_profile", fn, cases)
+    checked = on_copies(fn, ("arc_mm", "center_mm", "length_mm", "severity"))
+    return run_cases("stenosis_profile", checked, cases)

@@ -10,6 +10,7 @@ from typing import Any, Callable
 import numpy as np
 
 from .core import Case, CheckResult, checker, run_cases
+from .inputs import on_copies
 
 LV_CODES = {"lv_cavity": 500, "lv_myocardium": 205}
 LPS_FLIP = np.array([-1.0, -1.0, 1.0])  # LPS <-> RAS: x and y change sign, z stays
@@ -58,7 +59,8 @@ def check_labels_to_masks(fn: Callable[..., Any]) -> CheckResult:
         Case("a random label map", (drawn, LV_CODES), reference(drawn, LV_CODES),
              "Round, then compare with each code."),
     ]
-    return run_cases("labels_to_masks", lambda l, c: stack(fn(l, c)), cases)
+    checked = on_copies(fn, ("labels", "codes"))
+    return run_cases("labels_to_masks", lambda l, c: stack(checked(l, c)), cases)
 
 
 @checker
@@ -105,4 +107,4 @@ def check_voxel_to_ras(fn: Callable[..., Any]) -> CheckResult:
                           (header_mm(ijk_t, turned, origin_t, transpose=True),
                            "x = origin + ijk @ directions: each row is one voxel axis's step."))),
     ]
-    return run_cases("voxel_to_ras", fn, cases)
+    return run_cases("voxel_to_ras", on_copies(fn, ("ijk", "directions", "origin", "space")), cases)
