@@ -48,9 +48,11 @@ def harmonics(template: Mesh, degree: int) -> Tensor:
 def robust_harmonic_fit(values: Tensor, template: Mesh, degree: int) -> Tensor:
     """The spherical-harmonic expansion up to `degree` that fits `values` best, outliers aside.
 
-    Iteratively reweighted least squares with Tukey's biweight: residuals beyond TUKEY_C robust
-    standard deviations (1.4826 x the median absolute residual) get weight 0, so up to nearly
-    half the rays may be wrong without moving the fit (a least-squares fit follows them).
+    Iteratively reweighted least squares with Tukey's biweight, started from the plain
+    least-squares fit: residuals beyond TUKEY_C robust standard deviations (1.4826 x the median
+    absolute residual) get weight 0, so a group of rays far off the rest stops pulling the fit
+    after a few rounds (a least-squares fit follows them; tests/test_sphere_functions.py has a
+    cluster of 6% of the rays 15 mm out).
 
     Args:
         values: (V,) or (V, C) per-vertex values, e.g. radii in mm; each column is fitted alone.
