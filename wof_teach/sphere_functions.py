@@ -52,7 +52,7 @@ def robust_harmonic_fit(values: Tensor, template: Mesh, degree: int) -> Tensor:
     least-squares fit: residuals beyond TUKEY_C robust standard deviations (1.4826 x the median
     absolute residual) get weight 0, so a group of rays far off the rest stops pulling the fit
     after a few rounds (a least-squares fit follows them; tests/test_sphere_functions.py has a
-    cluster of 6% of the rays 15 mm out).
+    cluster of about 5% of the rays 15 mm out).
 
     Args:
         values: (V,) or (V, C) per-vertex values, e.g. radii in mm; each column is fitted alone.
