@@ -110,9 +110,8 @@ def test_monai_convention_equals_monai(seed):
     hd95 = compute_hausdorff_distance(as_tensor(pred), as_tensor(ref), percentile=95, spacing=spacing)
     assd = compute_average_surface_distance(as_tensor(pred), as_tensor(ref), symmetric=True,
                                             spacing=spacing)
-    # MONAI works in float32, and torch.quantile interpolates at a float32 index, which moves its
-    # HD95 by up to ~1e-5 mm; our float64 figures agree with it to that and the means to 1e-6.
-    assert got.hd95_mm == pytest.approx(float(hd95), abs=2e-5)
+    # the 1e-6: the percentile is taken as MONAI takes it (torch.quantile in float32)
+    assert got.hd95_mm == pytest.approx(float(hd95), abs=1e-6)
     assert got.assd_mm == pytest.approx(float(assd), abs=1e-6)
 
 

@@ -190,8 +190,12 @@ def _weighted_percentile(distances: np.ndarray, weights: np.ndarray) -> float:
 
 
 def _linear_percentile(distances: np.ndarray, weights: np.ndarray) -> float:
-    """Numpy's (and torch.quantile's) linear-interpolation percentile; weights are all 1 here."""
-    return float(np.percentile(distances, HD_PERCENTILE))
+    """The linear-interpolation percentile as MONAI takes it, torch.quantile of float32 distances,
+    so the figure is MONAI's to the last float32 digit (numpy's float64 np.percentile differs by
+    about 5e-8 mm on random masks of 1.2M voxels); weights are all 1 here."""
+    import torch
+
+    return float(torch.quantile(torch.as_tensor(distances, dtype=torch.float32), HD_PERCENTILE / 100))
 
 
 def _checked_affine(affine: np.ndarray) -> np.ndarray:
