@@ -72,7 +72,10 @@ INTENSITY_DRAWS = dict(gain_range=(0.75, 1.35), offset_hu=30.0, noise_hu=15.0)
 # draws 0.857 / 11.6 mm (fatty 0.974 / 4.3 mm); width 0.02 with draws, the figures above. The LV
 # keeps 0.04 (not yet measured at 0.02). Without the prior's own loss the head fell below the
 # ball on the lean style (pericardium DSC 0.764 vs 0.802), which tests/test_shipped_fits.py
-# refuses.
+# refuses. With the harmonic filter (HARMONIC_MM) the pericardium fold table (5 folds per style,
+# results/one_shot_pericardium.md) reads fatty DSC 0.967, HD95 3.81 mm; lean 0.973, 2.17 mm (the
+# same fits unfiltered 0.959 / 6.55 and 0.964 / 5.91; the ball 0.807 / 16.2 and 0.817 / 15.6), and
+# the shipped checkpoint, trained on fatty, lean 0.924 / 5.73 mm.
 DEFAULTS = {"pericardium": FitDefaults("gat", "conv", head="boundary", prior_width=0.02,
                                        intensity=True, harmonic_mm=HARMONIC_MM),
             "lv-myo": FitDefaults("gem-unet", "mae", head="boundary", intensity=True)}
