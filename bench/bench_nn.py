@@ -3,7 +3,10 @@
 Beside the paper's appendix table B (CPU): GAT icosphere-4 0.061 s, GEM-CNN icosphere-4 0.129 s,
 GEM-UNet icosphere-4 0.215 s. Targets: GEM-CNN icosphere-4 forward at most 60 ms on 2 cores, cost
 growing at most linearly with the vertices; GEM-UNet icosphere-4 at most 100 ms; the GEM geometry
-precompute at icosphere 4 at most 10 ms; relabel + rigid rotation of icosphere 3 changing an
+precompute at icosphere 4 at most 10 ms, printed twice: the geometry alone (gauges, log maps,
+transport, ring weights: the counterpart of gem_cnn's precompute, which holds per edge the ring
+weights times exp(i m theta)), and with the per-layer operators our GEMConv also keeps (those
+angles combined with the transport and summed per vertex, which is what makes its forward fast); relabel + rigid rotation of icosphere 3 changing an
 untrained GEM-CNN by at most 2.6e-2 (mean of 5 seeds). Each figure is printed beside the one
 measured before issue 14 (performance-facts.md, same machine, 2 threads) and the reference
 gem_cnn's. Medians of --repeat calls after a warm-up, inputs of 64 scalars per vertex.
@@ -39,11 +42,18 @@ GEM_CNN_GAUGE_ERROR = (1.3e-2, 2.0e-2)
 GAUGE_SEEDS = 5
 
 
-def precompute(template: Mesh, model: GEMCNN) -> None:
-    """Everything a GEM-CNN keeps about a mesh, from nothing: a fresh Mesh of the same vertices
-    and faces (edges, normals), its GEM geometry, and every convolution's operator."""
+def geometry_only(template: Mesh, model: GEMCNN) -> Mesh:
+    """The GEM geometry of a fresh Mesh of the same vertices and faces (edges, normals, gauges,
+    log maps, transport, ring weights): the counterpart of the reference gem_cnn's precompute."""
     fresh = Mesh(template.vertices, template.faces)
-    geometry = gem_geometry(fresh, n_rings=model.n_rings)
+    gem_geometry(fresh, n_rings=model.n_rings)
+    return fresh
+
+
+def precompute(template: Mesh, model: GEMCNN) -> None:
+    """Everything a GEM-CNN keeps about a mesh, from nothing: the geometry (`geometry_only`) and
+    every convolution's operator (`slot_operator`)."""
+    geometry = gem_geometry(geometry_only(template, model), n_rings=model.n_rings)
     for conv in model.modules():
         if isinstance(conv, GEMConv):
             slot_operator(geometry, conv.in_order, conv.out_order, torch.float32,
@@ -111,12 +121,14 @@ def main() -> None:
         mesh = priors.icosphere(level)
         repeat = args.repeat if level < 6 else 3
         x = torch.randn(mesh.n_vertices, IN_CHANNELS)
+        geo_ms = median_ms(lambda: geometry_only(mesh, cnn), repeat)
         pre_ms = median_ms(lambda: precompute(mesh, cnn), repeat)
         with torch.no_grad():
             cnn_ms = median_ms(lambda: cnn(x, mesh), repeat)
             unet_ms = median_ms(lambda: unet(x, mesh), repeat)
-        print(f"icosphere {level}: GEM geometry precompute {pre_ms:7.1f} ms (before "
-              f"{BEFORE_PRECOMPUTE_MS[level]} ms, gem_cnn {GEM_CNN_PRECOMPUTE_MS[level]} ms) | "
+        print(f"icosphere {level}: GEM geometry {geo_ms:6.1f} ms (gem_cnn's precompute "
+              f"{GEM_CNN_PRECOMPUTE_MS[level]} ms); with the convolution operators {pre_ms:7.1f} ms "
+              f"(before {BEFORE_PRECOMPUTE_MS[level]} ms) | "
               f"GEM-CNN forward {cnn_ms:7.1f} ms (before {BEFORE_FORWARD_MS[level]} ms) | "
               f"GEM-UNet forward {unet_ms:7.1f} ms", flush=True)
     if not args.skip_priors:

@@ -78,23 +78,22 @@ def slot_operator(geometry: GemGeometry, in_order: int, out_order: int, dtype: t
         (n_0 = 1, n_m = 2).
     """
     def compute(geo: GemGeometry) -> tuple[Tensor, tuple[Tensor, ...]]:
-        # Built with the vertices as the last (contiguous) axis, where elementwise work is fast,
-        # and turned vertex-first once at the end.
+        # Built vertex-first, as the bmm reads it, so no transposed copy is needed at the end.
         source, mean_w, theta_rad, transport_rad = geo.derived("gem_in_edge_tables", _in_edge_tables)
         out = []
         for m, (turn, sign) in enumerate(slot_turns(theta_rad, transport_rad, in_order, out_order)):
-            # turn: (S_m, D, V)
+            turn = turn.transpose(0, 1)[:, None]                                # (V, 1, S_m, D)
+            sign = sign.view(-1, 1)                                             # (S_m, 1)
             n_j = 1 if m == 0 else 2
             # Entries (i, j) of [[c, -sign s], [s, sign c]]; order 0 has column j = 0 only.
-            op = mean_w.new_empty(mean_w.shape[0], turn.shape[0], 2, n_j, *turn.shape[1:])
-            torch.mul(mean_w, turn.cos(), out=op[:, :, 0, 0])                  # (R, S_m, D, V)
-            torch.mul(mean_w, turn.sin(), out=op[:, :, 1, 0])
+            op = mean_w.new_empty(*mean_w.shape[:2], turn.shape[2], 2, n_j, mean_w.shape[-1])
+            torch.mul(mean_w, turn.cos(), out=op[:, :, :, 0, 0])              # (V, R, S_m, D)
+            torch.mul(mean_w, turn.sin(), out=op[:, :, :, 1, 0])
             if m > 0:
-                torch.mul(op[:, :, 1, 0], -sign, out=op[:, :, 0, 1])
-                torch.mul(op[:, :, 0, 0], sign, out=op[:, :, 1, 1])
-            # op: (R, S_m, 2, n_j, D, V), turned vertex-first for the bmm.
-            op = op.permute(5, 0, 1, 2, 3, 4).contiguous().flatten(4).flatten(1, 3)  # (V, R S_m 2, n_j D)
-            out.append(op.to(dtype=dtype, device=device))
+                torch.mul(op[:, :, :, 1, 0], -sign, out=op[:, :, :, 0, 1])
+                torch.mul(op[:, :, :, 0, 0], sign, out=op[:, :, :, 1, 1])
+            # op: (V, R, S_m, 2, n_j, D) -> (V, R S_m 2, n_j D) for the bmm.
+            out.append(op.flatten(4).flatten(1, 3).to(dtype=dtype, device=device))
         component = torch.arange(n_components(in_order), device=source.device)
         rows = component[None, :, None] * (geo.n_vertices + 1) + source[:, None]  # (V, 2M_in+1, D)
         # e.g. V = 642, component 2 (sin 1), source 7: row 2 * 643 + 7 = 1293.
@@ -106,17 +105,16 @@ def _in_edge_tables(geo: GemGeometry) -> tuple[Tensor, Tensor, Tensor, Tensor]:
     """What every order pair's `slot_operator` reads, in-edge by in-edge (padding: no edge).
 
     Returns:
-        source (V, D) int64 (V for padding); mean_w (R, 1, D, V) ring_w / deg(p) (0 for
-        padding); theta_rad and transport_rad (D, V) (0 for padding).
+        source (V, D) int64 (V for padding); mean_w (V, R, 1, D) ring_w / deg(p) (0 for
+        padding); theta_rad and transport_rad (V, D) (0 for padding).
     """
     src, dst = geo.edge_index
-    in_edges = geo.in_edges.T                                                    # (D, V)
     degree = torch.bincount(dst, minlength=geo.n_vertices).to(geo.ring_w)       # (V,)
     mean_w = torch.cat([geo.ring_w / degree[dst, None],
-                        geo.ring_w.new_zeros(1, geo.n_rings)])[in_edges]         # (D, V, R)
-    angles = [torch.cat([a, a.new_zeros(1)])[in_edges] for a in (geo.theta_rad, geo.transport_rad)]
+                        geo.ring_w.new_zeros(1, geo.n_rings)])[geo.in_edges]    # (V, D, R)
+    angles = [torch.cat([a, a.new_zeros(1)])[geo.in_edges] for a in (geo.theta_rad, geo.transport_rad)]
     source = torch.cat([src, src.new_tensor([geo.n_vertices])])[geo.in_edges]   # (V, D)
-    return source, mean_w.permute(2, 0, 1).contiguous()[:, None], angles[0], angles[1]
+    return source, mean_w.transpose(1, 2)[:, :, None], angles[0], angles[1]
 
 
 class GEMConv(nn.Module):

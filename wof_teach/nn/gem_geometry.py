@@ -22,7 +22,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from wof_teach.priors import Mesh, in_edge_table
+from wof_teach.priors import Mesh, in_edge_table, side_keys
 
 DEFAULT_N_RINGS = 2
 GEOMETRY_KEY = "gem_geometry"  # key of the geometry kept on a Mesh, with the number of rings
@@ -96,18 +96,10 @@ def anticlockwise_next(mesh: Mesh) -> Tensor:
     """
     edges = mesh.edges                                      # (E_u, 2) i < j, sorted; E = 2 E_u
     n_undirected = edges.shape[0]
-    sides = mesh.faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 3, 2)          # (F, 3, 2) ab, bc, ca
-    low, high = sides.min(dim=2).values, sides.max(dim=2).values          # (F, 3) each
-    # Find each side among the edges: row `low` of the sorted edges starts at first[low] and
-    # lists its j ascending, so the side sits after the entries of that row with j < high.
-    # e.g. edges (0, 1), (0, 4), (1, 2): first = [0, 2, 3]; side (0, 4) -> 0 + 1 = edge 1.
-    per_row = torch.bincount(edges[:, 0], minlength=mesh.n_vertices)     # (V,)
-    first = torch.cumsum(per_row, 0) - per_row                           # (V,)
-    k = torch.arange(int(per_row.max()), device=edges.device)            # (K,)
-    start = _take(first, low)                                            # (F, 3)
-    slot = (start[..., None] + k).clamp(max=n_undirected - 1)            # (F, 3, K)
-    in_row = k < _take(per_row, low)[..., None]                          # (F, 3, K)
-    undirected = start + (in_row & (_take(edges[:, 1], slot) < high[..., None])).sum(-1)  # (F, 3)
+    # Find each side among the edges by its key (`side_keys`): the edges' keys are sorted.
+    n = mesh.n_vertices
+    undirected = torch.searchsorted(edges[:, 0] * n + edges[:, 1], side_keys(mesh.faces, n))  # (F, 3)
+    sides = torch.stack([mesh.faces, mesh.faces.roll(-1, dims=1)], dim=2)   # (F, 3, 2) ab, bc, ca
     # edge_index column e is i -> j of edges[e], column E_u + e is j -> i.
     forward = undirected + n_undirected * (sides[..., 0] > sides[..., 1])  # (F, 3) a->b, b->c, c->a
     backward = undirected + n_undirected * (sides[..., 0] < sides[..., 1])  # b->a, c->b, a->c

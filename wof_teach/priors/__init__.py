@@ -7,7 +7,7 @@ wof_teach.metrics.quality (metrics may import priors, never the other way)."""
 from .cylinder import cylinder, equilateral_ring_spacing_mm
 from .hierarchy import Children, Hierarchy
 from .icosphere import SphereCoords, icosphere, icosphere_counts, spherical_angles_rad, subdivide
-from .mesh import Mesh, in_edge_table, unique_edges
+from .mesh import Mesh, in_edge_table, side_keys, unique_edges
 from .rings import TRIANGULATIONS, RingFrames, n_angles
 from .tube import resample_centerline, rotation_minimizing_frames, tube
 
@@ -15,6 +15,6 @@ __all__ = [
     "Children", "Hierarchy", "Mesh", "RingFrames", "SphereCoords", "TRIANGULATIONS",
     "cylinder", "equilateral_ring_spacing_mm", "icosphere", "icosphere_counts", "in_edge_table",
     "n_angles", "resample_centerline", "rotation_minimizing_frames",
-    "spherical_angles_rad", "subdivide", "tube",
+    "side_keys", "spherical_angles_rad", "subdivide", "tube",
     "unique_edges",
 ]

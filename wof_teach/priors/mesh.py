@@ -31,12 +31,26 @@ def unique_edges(faces: Tensor) -> Tensor:
         (E, 2) int64 edges (i, j) with i < j, sorted lexicographically, so the same faces always
         give the same edge list.
     """
-    sides = faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2).sort(dim=1).values  # (3F, 2) ab, bc, ca
-    # One int64 key per side, i * n + j, sorts like (i, j): a 1-D unique, many times faster than
-    # unique(dim=0). e.g. n = 4: side (1, 3) -> 7.
     n = int(faces.max()) + 1 if faces.numel() else 1
-    keys = torch.unique(sides[:, 0] * n + sides[:, 1])                       # (E,) ascending
+    keys = torch.unique(side_keys(faces, n))                                   # (E,) ascending
     return torch.stack([keys // n, keys % n], dim=1)                           # (E, 2)
+
+
+def side_keys(faces: Tensor, n: int) -> Tensor:
+    """One int64 key per face side, i * n + j for the side's vertices i < j, which sorts like
+    (i, j): a 1-D unique or search is many times faster than one over rows. e.g. n = 4: side (3, 1)
+    -> 7.
+
+    Args:
+        faces: (F, 3) int64 vertex indices, all < n.
+        n: the number of vertices (or more).
+
+    Returns:
+        (F, 3) int64 keys of each face's sides ab, bc, ca.
+    """
+    a, b, c = faces.unbind(dim=1)                                              # (F,) each
+    first, second = torch.stack([a, b, c], dim=1), torch.stack([b, c, a], dim=1)  # (F, 3) each
+    return torch.minimum(first, second) * n + torch.maximum(first, second)
 
 
 @dataclass(frozen=True, eq=False)  # eq=False: fields are tensors, compare them yourself
