@@ -581,3 +581,12 @@ def test_mesh_rejects_metadata_of_another_size():
     mesh = icosphere(1)
     with pytest.raises(ValueError, match="sphere describes 12 vertices but the mesh has 42"):
         dataclasses.replace(mesh, sphere=icosphere(0).sphere)
+
+
+def test_side_keys_by_hand():
+    """Two faces sharing side (1, 2), 4 vertices: key i * 4 + j with i < j, per side ab, bc, ca."""
+    from wof_teach.priors import side_keys
+    faces = torch.tensor([[0, 1, 2], [2, 1, 3]])
+    assert side_keys(faces, 4).tolist() == [[1, 6, 2], [6, 7, 11]]
+    # The shared side has one key in both faces, which is what makes a 1-D unique find 5 edges.
+    assert torch.unique(side_keys(faces, 4)).tolist() == [1, 2, 6, 7, 11]
