@@ -306,14 +306,14 @@ def radii_from_mask(mask: Tensor, affine: Tensor, origins: Tensor, directions: T
 
 
 def exit_radii(mask: RayCaster, origins: Tensor, directions: Tensor, max_mm: float,
-               step_mm: float) -> Tensor:
-    """Where each ray last leaves a mask: the training target of an augmented view, mm.
+               step_mm: float, *, which: str = "last") -> Tensor:
+    """Where each ray last (or first) leaves a mask: the training target of an augmented view, mm.
 
     Unlike `radii_from_mask` this never raises: a seed moved out of the structure, or a zoomed
     ray that ends inside it, are ordinary training views. The mask is sampled at t = 0, step_mm,
-    .. (trilinear, 0..1) and the radius is the last fall through MASK_LEVEL, interpolated
-    linearly between the two samples around it. A ray that is still inside at max_mm gets
-    max_mm (clipped); a ray that is never inside gets 0.
+    .. (trilinear, 0..1) and the radius is the last (or first) fall through MASK_LEVEL,
+    interpolated linearly between the two samples around it. A ray that is still inside at max_mm
+    (for "first": without leaving before) gets max_mm (clipped); a ray that is never inside gets 0.
 
     Args:
         mask: a RayCaster over the mask as 0/1 values with fill=0 (built once per fit).
@@ -322,10 +322,15 @@ def exit_radii(mask: RayCaster, origins: Tensor, directions: Tensor, max_mm: flo
         max_mm: the ray's length, mm.
         step_mm: sampling step along the ray, mm (a quarter voxel is plenty: the crossing is
             interpolated).
+        which: "last" (the sphere tasks: a star-shaped structure seen from inside) or "first"
+            (the lumen: a ray that leaves its vessel and enters another is not followed; a ray
+            that is still inside at max_mm gets max_mm either way).
 
     Returns:
         (R,) radii in [0, max_mm], float64.
     """
+    if which not in ("first", "last"):
+        raise ValueError(f"which must be 'first' or 'last', got {which!r}")
     n = int(np.ceil(max_mm / step_mm))
     origins = torch.as_tensor(origins, dtype=torch.float64)
     directions = torch.as_tensor(directions, dtype=torch.float64)
@@ -333,10 +338,13 @@ def exit_radii(mask: RayCaster, origins: Tensor, directions: Tensor, max_mm: flo
     values = mask.sample(origins - step_mm * directions, directions, n + 1, step_mm).double()   # (R, n+1)
     inside = values >= MASK_LEVEL                                                          # (R, n+1)
     falls = inside[:, :-1] & ~inside[:, 1:]                                                # (R, n): k -> k+1 leaves
-    # last fall: argmax of the flipped rows finds the first True from the end
-    k = n - 1 - falls.flip(1).to(torch.int8).argmax(dim=1)                                 # (R,) e.g. n=4, falls at 1 -> 1
+    if which == "first":
+        k = falls.to(torch.int8).argmax(dim=1)                                             # (R,) first True
+    else:   # last fall: argmax of the flipped rows finds the first True from the end
+        k = n - 1 - falls.flip(1).to(torch.int8).argmax(dim=1)                             # (R,) e.g. n=4, falls at 1 -> 1
     v_in, v_out = values.gather(1, k[:, None])[:, 0], values.gather(1, (k + 1)[:, None])[:, 0]
     frac = (v_in - MASK_LEVEL) / (v_in - v_out).clamp(min=torch.finfo(values.dtype).tiny)
     radii = ((k + frac) * step_mm).clamp(max=max_mm)                                       # (R,)
     radii = torch.where(falls.any(dim=1), radii, torch.zeros_like(radii))                  # never inside -> 0
-    return torch.where(inside[:, -1], torch.full_like(radii, max_mm), radii)               # inside at the end
+    still_inside = inside[:, -1] if which == "last" else inside[:, -1] & ~falls.any(dim=1)
+    return torch.where(still_inside, torch.full_like(radii, max_mm), radii)               # inside at the end
