@@ -242,6 +242,7 @@ def test_network_chapters_load_offline_and_draw_their_views(browser, chapter):
     sliders = page.locator(".wof-image-slider img")
     for i in range(sliders.count()):
         assert sliders.nth(i).get_attribute("src").startswith("data:image/png;base64,")
+        assert sliders.nth(i).get_attribute("alt"), f"{chapter}: image slider {i} has no alt text"
     page.screenshot(path=str(SHOTS / f"{chapter}_full.png"), full_page=True)
     page.close()
     assert log["remote"] == [] and log["failed"] == [] and log["page_errors"] == []

@@ -11,7 +11,8 @@ function render({ model, el }) {
   const img = document.createElement("img");
   img.style.display = "block"; img.style.maxWidth = "100%";
   const show = () => { const i = Number(slider.value);
-    img.src = "data:image/png;base64," + images[i]; label.textContent = labels[i]; };
+    img.src = "data:image/png;base64," + images[i]; label.textContent = labels[i];
+    img.alt = `${model.get("name")}: ${labels[i]}`; };   // what the picture shows, for screen readers
   slider.addEventListener("input", () => { model.set("index", Number(slider.value));
     model.save_changes(); show(); });
   el.classList.add("wof-image-slider");
