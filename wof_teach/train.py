@@ -29,7 +29,7 @@ from wof_teach import augment, io, raycast
 from wof_teach.augment import ViewRanges, random_rotation  # noqa: F401  (random_rotation: old home)
 from wof_teach.model import SphereModel
 from wof_teach.priors import Mesh, icosphere
-from wof_teach.schedule import cycles_steps, lr_factor
+from wof_teach.schedule import adamw_with_schedule, cycles_steps, optimise
 from wof_teach.sphere_functions import harmonic_filter, smallest_harmonic_degree
 from wof_teach.surfaces import ring_median_filter
 from wof_teach.tasks import SphereTask
@@ -187,33 +187,27 @@ def fit(model: SphereModel, task: SphereTask, scans: Sequence[TrainingScan], con
     template = icosphere(config.level)                                                 # one per fit
     directions = template64.sphere.directions                                         # (V, 3)
     trainable = [p for p in model.parameters() if p.requires_grad]
-    optimiser = torch.optim.AdamW(trainable, lr=config.learning_rate, betas=config.betas,
-                                  weight_decay=config.weight_decay)
-    t0 = config.t0_steps or config.steps
-    schedule = torch.optim.lr_scheduler.LambdaLR(
-        optimiser, lambda s: lr_factor(s, config.warmup_steps, t0, config.t_mult))
-    losses, start = [], time.perf_counter()
+    optimiser, schedule = adamw_with_schedule(
+        trainable, learning_rate=config.learning_rate, betas=config.betas,
+        weight_decay=config.weight_decay, warmup_steps=config.warmup_steps,
+        t0_steps=config.t0_steps or config.steps, t_mult=config.t_mult)
+
+    def view_loss(step: int, i: int) -> tuple[Tensor, float]:
+        scan = scans[(step * config.batch_size + i) % len(scans)]
+        view = augment.draw_view(config.views, gen)
+        rays, target, length_mm = view_batch(scan, task, directions, view, config, gen)
+        outputs, prior = model.outputs_and_prior(rays.to(device), template)       # (V, n_outputs)
+        target = target.to(device, outputs.dtype)
+        loss = task.loss(outputs * length_mm, target) / config.batch_size
+        reported = loss.item()
+        if prior is not None and config.prior_weight > 0:
+            prior_loss = task.loss(prior * length_mm, target)
+            loss = loss + config.prior_weight * prior_loss / config.batch_size
+        return loss, reported
+
+    start = time.perf_counter()
     model.train()
-    for step in range(config.steps):
-        optimiser.zero_grad(set_to_none=True)
-        total = 0.0
-        for i in range(config.batch_size):
-            scan = scans[(step * config.batch_size + i) % len(scans)]
-            view = augment.draw_view(config.views, gen)
-            rays, target, length_mm = view_batch(scan, task, directions, view, config, gen)
-            outputs, prior = model.outputs_and_prior(rays.to(device), template)       # (V, n_outputs)
-            target = target.to(device, outputs.dtype)
-            loss = task.loss(outputs * length_mm, target) / config.batch_size
-            total += loss.item()
-            if prior is not None and config.prior_weight > 0:
-                prior_loss = task.loss(prior * length_mm, target)
-                loss = loss + config.prior_weight * prior_loss / config.batch_size
-            loss.backward()
-        optimiser.step()
-        schedule.step()
-        losses.append(total)
-        if progress is not None:
-            progress(step, total)
+    losses = optimise(optimiser, schedule, config.steps, config.batch_size, view_loss, progress)
     return FitLog(losses, time.perf_counter() - start)
 
 
