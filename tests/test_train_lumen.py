@@ -1,0 +1,133 @@
+"""The lumen fit: views, prediction on every vessel, and bad input."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from wof_teach import io
+from wof_teach.io.subject import Centerline
+from wof_teach.train_lumen import (LumenFitConfig, build_lumen_model, draw_lumen_view, fit_lumen,
+                                   predict_lumen, training_vessels)
+
+SPACING_MM = 0.3
+
+
+def vessel_subject(radius_mm: float | tuple[float, float], bend: bool = False,
+                   name: str = "LAD") -> io.Subject:
+    """A 400 HU lumen in 40 HU tissue around a 24 mm centerline (straight, or on a 30 mm circle),
+    0.3 mm voxels, with its exact mask and centerline; the radius is constant or tapers linearly
+    from radius_mm[0] at the start to radius_mm[1] at the end."""
+    shape = (64, 64, 100)
+    affine = np.diag([SPACING_MM, SPACING_MM, SPACING_MM, 1.0])
+    affine[:3, 3] = [-9.6, -9.6, -3.0]
+    s = np.linspace(0.0, 24.0, 200)
+    if bend:
+        points = np.stack([30 * np.cos(s / 30) - 30, np.zeros_like(s), 30 * np.sin(s / 30)], 1)
+    else:
+        points = np.stack([np.zeros_like(s), np.zeros_like(s), s], 1)
+    start, end = (radius_mm, radius_mm) if np.isscalar(radius_mm) else radius_mm
+    radii = start + (end - start) * s / s[-1]                          # (200,)
+    ijk = np.stack(np.meshgrid(*[np.arange(n) for n in shape], indexing="ij"), -1).reshape(-1, 3)
+    centres = ijk * SPACING_MM + affine[:3, 3]
+    inside = np.zeros(len(centres), dtype=bool)
+    for p, r in zip(points[::2], radii[::2]):     # a union of balls 0.24 mm apart along the line
+        inside |= np.linalg.norm(centres - p, axis=1) <= r
+    mask = inside.reshape(shape)
+    image = np.where(mask, 400.0, 40.0).astype(np.float32)
+    return io.Subject(image_hu=image, affine=affine, masks={"lumen": mask}, landmarks_mm={},
+                      centerlines=(Centerline(name, points),))
+
+
+@pytest.fixture(scope="module")
+def straight_2mm():
+    return vessel_subject(2.0)
+
+
+def test_views_read_the_moved_rays(straight_2mm):
+    """A view's targets are the lumen radius seen from its moved centerline: 2 mm on average
+    (a jittered centre sees 2 +- offset), never beyond the zoomed ray."""
+    config = LumenFitConfig(jitter_mm=0.0, scale_range=(1.0, 1.0))
+    vessel = training_vessels(straight_2mm)[0]
+    view = draw_lumen_view(vessel, config, torch.Generator().manual_seed(0), {})
+    assert view.rays_hu.shape == (33 * 48, 32)
+    assert abs(float(view.target_mm.mean()) - 2.0) < 0.05
+    moved = draw_lumen_view(vessel, replace(config, jitter_mm=0.5), torch.Generator().manual_seed(1), {})
+    spread = float(moved.target_mm.max() - moved.target_mm.min())
+    assert 0.2 < spread <= 2 * 0.5 + 0.2          # offset d: radii from 2 - d to 2 + d
+    zoomed = draw_lumen_view(vessel, replace(config, scale_range=(0.5, 0.5)),
+                             torch.Generator().manual_seed(2), {})
+    assert zoomed.length_mm == pytest.approx(3.2) and float(zoomed.target_mm.max()) <= 3.2
+
+
+def test_cylinder_views_share_one_graph(straight_2mm):
+    config = LumenFitConfig(prior="cylinder")
+    vessel, kept, gen = training_vessels(straight_2mm)[0], {}, torch.Generator().manual_seed(0)
+    a, b = (draw_lumen_view(vessel, config, gen, kept) for _ in range(2))
+    assert a.graph is b.graph and len(kept) == 1
+
+
+def test_fit_lumen_takes_steps_that_lower_the_loss(straight_2mm):
+    """8 updates of 2 views: the squared error falls from the untrained model's (radius ~0, about
+    4 mm^2) by more than half; the same seed gives the same losses."""
+    config = LumenFitConfig(steps=8, batch_size=2, warmup_steps=1, t0_steps=8, t_mult=1, seed=3)
+    runs = []
+    for _ in range(2):
+        torch.manual_seed(0)
+        log = fit_lumen(build_lumen_model("gat"), training_vessels(straight_2mm), config)
+        runs.append(log.losses)
+    assert len(runs[0]) == 8 and np.mean(runs[0][-3:]) < 0.5 * np.mean(runs[0][:2])
+    assert runs[0] == runs[1]
+
+
+class ConstantGraph(torch.nn.Module):
+    """A graph network that ignores its input: every ray gets `fraction` of the ray length."""
+
+    def __init__(self, fraction: float) -> None:
+        super().__init__()
+        self.fraction = torch.nn.Parameter(torch.tensor(fraction))
+
+    def forward(self, x, mesh):
+        return self.fraction.expand(x.shape[0], 1) + 0 * x[:, :1]
+
+
+def test_prediction_puts_radii_on_every_vessel_and_voxelises_them():
+    """A model that answers 1.5 / 6.4 of the ray for every ray: 1.5 mm on every ray of every
+    vessel, and the mask is the union of the two 1.5 mm tubes (trivial_lumen_mask, built apart)."""
+    from wof_teach.tasks.lumen import trivial_lumen_mask, vessel_rays
+    model = build_lumen_model("gat")
+    model.graph = ConstantGraph(1.5 / 6.4)
+    subject = vessel_subject(2.0)
+    branch = Centerline("D1", np.stack([np.linspace(0, 6, 50), np.zeros(50), np.linspace(4, 16, 50)], 1))
+    subject = replace(subject, centerlines=(*subject.centerlines, branch))
+    prediction = predict_lumen(model, subject)
+    assert sorted(prediction.radii_mm) == ["D1", "LAD"]
+    for r in prediction.radii_mm.values():
+        assert torch.allclose(r, torch.full_like(r, 1.5))
+    expected = trivial_lumen_mask(1.5, [vessel_rays(c) for c in subject.centerlines], subject.affine,
+                                  subject.image_hu.shape)
+    assert np.array_equal(prediction.mask, expected) and expected.sum() > 0
+    bad = replace(subject, image_hu=np.full_like(subject.image_hu, np.nan))
+    with pytest.raises(ValueError, match="non-finite radii"):
+        model.graph = build_lumen_model("gat").graph
+        predict_lumen(model, bad)
+
+
+def test_bad_input_names_the_problem(straight_2mm):
+    no_mask = replace(straight_2mm, masks={})
+    with pytest.raises(ValueError, match="no masks/lumen"):
+        training_vessels(no_mask)
+    with pytest.raises(ValueError, match="no centerlines"):
+        training_vessels(replace(straight_2mm, centerlines=()))
+    with pytest.raises(ValueError, match=r"no vessel named \['RCA'\]"):
+        training_vessels(straight_2mm, ["RCA"])
+    with pytest.raises(ValueError, match="crop_rings"):
+        LumenFitConfig(crop_rings=30)
+    with pytest.raises(ValueError, match="prior"):
+        LumenFitConfig(prior="helix")
+    short = training_vessels(straight_2mm)[0]._replace(ring_origins_mm=torch.zeros(10, 3, dtype=torch.float64))
+    with pytest.raises(ValueError, match="vessel 'LAD' has 10 rings"):
+        draw_lumen_view(short, LumenFitConfig(), torch.Generator(), {})

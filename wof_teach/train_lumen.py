@@ -1,0 +1,217 @@
+"""One-shot lumen training and prediction: fit a tube model to one centerline or one patient.
+
+Chapter "One-shot coronary lumen" (paper "Coronary lumen segmentation"). World mm throughout.
+The rays and targets are those of `tasks.lumen`; this module adds the views and the loop.
+
+A view is a crop of `crop_rings` consecutive rings of one training vessel (0.5 mm apart, so 16 mm
+for 33 rings), its centerline moved by a random offset of at most `jitter_mm` (so a prediction
+tolerates a centerline that is not exactly central: the targets are read from the moved rays),
+the image zoomed by a factor drawn from `scale_range` (the sampling step times the factor). The
+crop is rebuilt as a tube of its own, so a bend in the crop is what the tube prior's graph sees;
+(crop_rings - 1) is a multiple of 8, so the GEM-UNet's coarse levels (every 4th and 8th ring)
+end on the crop's last ring. Turns about the centerline, which the issue lists, are left out: a
+turn changes no ray for the tube prior (the rays are fixed in the scan) and, for the cylinder
+prior, is a symmetry of the straight graph that GAT and the GEM networks are blind to.
+
+With one training vessel an "epoch" is one step, as for the sphere tasks: the paper's schedule
+(AdamW lr 0.01, betas 0.9 / 0.95, 10 warm-up steps, cosine cycles of 90 and 180) is 280 steps of
+10 views.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from wof_teach import io, raycast
+from wof_teach.model import GRAPHS, SphereModel
+from wof_teach.nn import RayEncoder
+from wof_teach.nn.encoder import TUBE_BLOCKS
+from wof_teach.priors import Mesh, cylinder, tube
+from wof_teach.schedule import adamw_with_schedule, cycles_steps, optimise
+from wof_teach.tasks.base import MaskRays
+from wof_teach.tasks.lumen import (LEVEL, LUMEN, N_SAMPLES, PRIORS, RAY_LENGTH_MM, RING_SPACING_MM,
+                                   STEP_MM, TEMPLATE_RADIUS_MM, VesselRays, lumen_loss, lumen_mask,
+                                   lumen_surface, lumen_targets_mm, vessel_rays)
+
+COARSE_RING_STEP = 8     # GEM-UNet at level 4 pools to levels 2 and 1: every 4th, then 8th ring
+
+
+@dataclass(frozen=True)
+class LumenFitConfig:
+    """How a one-shot lumen fit runs (defaults: the paper's schedule, our augmentation)."""
+
+    steps: int = 10 + cycles_steps(90, 2, 2)   # 280
+    batch_size: int = 10
+    learning_rate: float = 0.01
+    betas: tuple[float, float] = (0.9, 0.95)
+    weight_decay: float = 1e-4
+    warmup_steps: int = 10
+    t0_steps: int = 90
+    t_mult: int = 2
+    level: int = LEVEL
+    prior: str = "tube"
+    crop_rings: int = 33                       # 16 mm of vessel per view
+    jitter_mm: float = 0.3                     # centerline offset of a view, at most, mm
+    scale_range: tuple[float, float] = (0.8, 1.25)
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.prior not in PRIORS:
+            raise ValueError(f"prior must be one of {PRIORS}, got {self.prior!r}")
+        if self.crop_rings < COARSE_RING_STEP + 1 or (self.crop_rings - 1) % COARSE_RING_STEP:
+            raise ValueError(f"crop_rings must be 1 + a multiple of {COARSE_RING_STEP} (at least "
+                             f"{COARSE_RING_STEP + 1}), got {self.crop_rings}")
+        if not (self.jitter_mm >= 0 and 0 < self.scale_range[0] <= self.scale_range[1]):
+            raise ValueError(f"jitter_mm must be at least 0 and scale_range (low, high) with "
+                             f"0 < low <= high, got {self.jitter_mm}, {self.scale_range}")
+        for name in ("steps", "batch_size", "t_mult"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
+
+
+def build_lumen_model(graph: str = "gem-unet") -> SphereModel:
+    """A fresh tube model: the paper's tube ray encoder (TUBE_BLOCKS, 32 samples) and a graph
+    network with one output per ray (the radius, in units of the ray length)."""
+    if graph not in GRAPHS:
+        raise ValueError(f"graph {graph!r}: expected one of {sorted(GRAPHS)}")
+    encoder = RayEncoder(TUBE_BLOCKS)
+    return SphereModel(encoder, GRAPHS[graph](encoder.out_channels, 1))
+
+
+class TrainingVessel(NamedTuple):
+    """One annotated vessel, ready for cropping: its rings, the CT and the lumen mask."""
+
+    name: str
+    ring_origins_mm: Tensor      # (R, 3) float64 centerline resampled every RING_SPACING_MM
+    caster: raycast.RayCaster    # the CT, HU
+    masks: MaskRays              # the lumen mask
+
+
+def training_vessels(subject: io.Subject, names: Sequence[str] | None = None) -> list[TrainingVessel]:
+    """The vessels of `subject` to train on: all of them (the paper's "Pat") or those in `names`
+    (one name: "CL"). Raises ValueError naming the subject and what is missing."""
+    where = subject.path or "subject"
+    if LUMEN not in subject.masks:
+        raise ValueError(f"{where}: no masks/{LUMEN}.nii.gz to train the lumen on")
+    if not subject.centerlines:
+        raise ValueError(f"{where}: no centerlines.json (the lumen task casts from the centerlines)")
+    chosen = [c for c in subject.centerlines if names is None or c.name in names]
+    missing = sorted(set(names or ()) - {c.name for c in chosen})
+    if missing:
+        raise ValueError(f"{where}: no vessel named {missing} (has {[c.name for c in subject.centerlines]})")
+    caster = raycast.RayCaster(torch.as_tensor(subject.image_hu, dtype=torch.float32),
+                               torch.as_tensor(subject.affine, dtype=torch.float64))
+    masks = MaskRays.from_masks({LUMEN: subject.masks[LUMEN]}, subject.affine)
+    return [TrainingVessel(c.name, vessel_rays(c).mesh.rings.origins_mm.double(), caster, masks)
+            for c in chosen]
+
+
+class LumenView(NamedTuple):
+    rays_hu: Tensor      # (V, N_SAMPLES) the image along the crop's rays
+    target_mm: Tensor    # (V,) where each ray first leaves the lumen, mm (clipped to the ray)
+    graph: Mesh          # the crop's graph for the network
+    length_mm: float     # the view's ray length, mm
+
+
+def draw_lumen_view(vessel: TrainingVessel, config: LumenFitConfig, generator: torch.Generator,
+                    cylinders: dict[int, Mesh]) -> LumenView:
+    """One augmented crop of `vessel` (see the module docstring); `cylinders` keeps the straight
+    graph of each ring count, so the cylinder prior computes its GEM geometry once per fit."""
+    n = vessel.ring_origins_mm.shape[0]
+    if n < config.crop_rings:
+        raise ValueError(f"vessel '{vessel.name}' has {n} rings ({(n - 1) * RING_SPACING_MM:.1f} mm): "
+                         f"a view needs {config.crop_rings}; lower crop_rings")
+    start = int(torch.randint(0, n - config.crop_rings + 1, (1,), generator=generator))
+    offset = torch.randn(3, generator=generator, dtype=torch.float64)
+    offset = offset / offset.norm() * config.jitter_mm * float(torch.rand(1, generator=generator))
+    lo, hi = config.scale_range
+    scale = lo + (hi - lo) * float(torch.rand(1, generator=generator))
+    points = vessel.ring_origins_mm[start:start + config.crop_rings] + offset    # (crop, 3)
+    crop = tube(points, config.level, radius_mm=TEMPLATE_RADIUS_MM, ring_spacing_mm=RING_SPACING_MM,
+                ray_length_mm=RAY_LENGTH_MM)
+    rings = crop.rings
+    origins, directions = rings.origins_mm[rings.ring].double(), rings.directions.double()
+    step_mm = STEP_MM * scale
+    length_mm = N_SAMPLES * step_mm
+    with torch.no_grad():
+        rays = vessel.caster.sample(origins.float(), directions.float(), N_SAMPLES, step_mm)
+        rays_view = VesselRays(vessel.name, crop, crop, origins, directions)
+        target = lumen_targets_mm(vessel.masks, rays_view, max_mm=length_mm)
+    graph = crop
+    if config.prior == "cylinder":
+        count = rings.origins_mm.shape[0]
+        if count not in cylinders:
+            cylinders[count] = cylinder(config.level, length_mm=(count - 1) * RING_SPACING_MM,
+                                        radius_mm=TEMPLATE_RADIUS_MM, ring_spacing_mm=RING_SPACING_MM)
+        graph = cylinders[count]
+    return LumenView(rays, target, graph, length_mm)
+
+
+class LumenFitLog(NamedTuple):
+    losses: list[float]    # mean squared error of each step's views, mm^2
+    seconds: float
+
+
+def fit_lumen(model: SphereModel, vessels: Sequence[TrainingVessel], config: LumenFitConfig,
+              progress: Callable[[int, float], None] | None = None) -> LumenFitLog:
+    """Train `model` in place on crops of `vessels` (view i of step s: vessel (s * batch + i)
+    mod len(vessels)). The device is the model's; views are cast on the CPU."""
+    if not vessels:
+        raise ValueError("vessels is empty: a fit needs at least one annotated vessel")
+    device = next(model.parameters()).device
+    gen = torch.Generator().manual_seed(config.seed)
+    optimiser, schedule = adamw_with_schedule(
+        model.parameters(), learning_rate=config.learning_rate, betas=config.betas,
+        weight_decay=config.weight_decay, warmup_steps=config.warmup_steps,
+        t0_steps=config.t0_steps, t_mult=config.t_mult)
+    cylinders: dict[int, Mesh] = {}
+
+    def view_loss(step: int, i: int) -> tuple[Tensor, float]:
+        view = draw_lumen_view(vessels[(step * config.batch_size + i) % len(vessels)], config,
+                               gen, cylinders)
+        radius = model(view.rays_hu.to(device), view.graph)[:, 0] * view.length_mm   # (V,) mm
+        loss = lumen_loss(radius, view.target_mm.to(device, radius.dtype)) / config.batch_size
+        return loss, loss.item()
+
+    start = time.perf_counter()
+    model.train()
+    losses = optimise(optimiser, schedule, config.steps, config.batch_size, view_loss, progress)
+    return LumenFitLog(losses, time.perf_counter() - start)
+
+
+class LumenPrediction(NamedTuple):
+    radii_mm: dict[str, Tensor]     # vessel -> (V,) radius along each ray, mm
+    surfaces: dict[str, Mesh]       # vessel -> lumen surface, world mm (open ends)
+    mask: np.ndarray                # (I, J, K) bool union of the vessels on the subject's grid
+
+
+@torch.no_grad()
+def predict_lumen(model: SphereModel, subject: io.Subject, prior: str = "tube", *,
+                  level: int = LEVEL) -> LumenPrediction:
+    """The fitted tube model on every vessel of `subject`: rays along its whole centerline."""
+    if not subject.centerlines:
+        raise ValueError(f"{subject.path or 'subject'}: no centerlines.json (the lumen task casts "
+                         f"from the centerlines)")
+    model.eval()
+    device = next(model.parameters()).device
+    caster = raycast.RayCaster(torch.as_tensor(subject.image_hu, dtype=torch.float32),
+                               torch.as_tensor(subject.affine, dtype=torch.float64))
+    radii, surfaces = {}, {}
+    for centerline in subject.centerlines:
+        rays = vessel_rays(centerline, prior, level=level)
+        hu = caster.sample(rays.origins_mm.float(), rays.directions.float(), N_SAMPLES, STEP_MM)
+        r = model(hu.to(device), rays.graph)[:, 0].double().cpu() * RAY_LENGTH_MM
+        if not torch.isfinite(r).all():
+            raise ValueError(f"{subject.path or 'subject'}: vessel '{centerline.name}': the network "
+                             f"gave non-finite radii; does the image hold NaN or inf voxels?")
+        radii[centerline.name] = r.clamp(0.0, RAY_LENGTH_MM)
+        surfaces[centerline.name] = lumen_surface(rays, radii[centerline.name])
+    mask = lumen_mask(list(surfaces.values()), subject.affine, subject.image_hu.shape)
+    return LumenPrediction(radii, surfaces, mask)
