@@ -128,6 +128,11 @@ def test_bad_input_names_the_problem(straight_2mm):
         LumenFitConfig(crop_rings=30)
     with pytest.raises(ValueError, match="prior"):
         LumenFitConfig(prior="helix")
-    short = training_vessels(straight_2mm)[0]._replace(ring_origins_mm=torch.zeros(10, 3, dtype=torch.float64))
-    with pytest.raises(ValueError, match="vessel 'LAD' has 10 rings"):
+    short = training_vessels(straight_2mm)[0]
+    short = short._replace(ring_origins_mm=short.ring_origins_mm[:8])        # 3.5 mm
+    with pytest.raises(ValueError, match="vessel 'LAD' has 8 rings"):
         draw_lumen_view(short, LumenFitConfig(), torch.Generator(), {})
+    # 20 rings (9.5 mm): used whole as 17 rings, the longest 1 + 8 k that fits
+    shorter = short._replace(ring_origins_mm=training_vessels(straight_2mm)[0].ring_origins_mm[:20])
+    view = draw_lumen_view(shorter, LumenFitConfig(), torch.Generator().manual_seed(0), {})
+    assert view.rays_hu.shape == (17 * 48, 32)

@@ -4,7 +4,7 @@ Chapter "One-shot coronary lumen" (paper "Coronary lumen segmentation"). World m
 The rays and targets are those of `tasks.lumen`; this module adds the views and the loop.
 
 A view is a crop of `crop_rings` consecutive rings of one training vessel (0.5 mm apart, so 16 mm
-for 33 rings), its centerline moved by a random offset of at most `jitter_mm` (so a prediction
+for 33 rings; a shorter vessel is used whole, cut to 1 + a multiple of 8 rings), its centerline moved by a random offset of at most `jitter_mm` (so a prediction
 tolerates a centerline that is not exactly central: the targets are read from the moved rays),
 the image zoomed by a factor drawn from `scale_range` (the sampling step times the factor). The
 crop is rebuilt as a tube of its own, so a bend in the crop is what the tube prior's graph sees;
@@ -125,15 +125,17 @@ def draw_lumen_view(vessel: TrainingVessel, config: LumenFitConfig, generator: t
     """One augmented crop of `vessel` (see the module docstring); `cylinders` keeps the straight
     graph of each ring count, so the cylinder prior computes its GEM geometry once per fit."""
     n = vessel.ring_origins_mm.shape[0]
-    if n < config.crop_rings:
+    # a vessel shorter than a crop is used whole, down to the last ring the coarse levels keep
+    length = min(config.crop_rings, 1 + COARSE_RING_STEP * ((n - 1) // COARSE_RING_STEP))
+    if length < COARSE_RING_STEP + 1:
         raise ValueError(f"vessel '{vessel.name}' has {n} rings ({(n - 1) * RING_SPACING_MM:.1f} mm): "
-                         f"a view needs {config.crop_rings}; lower crop_rings")
-    start = int(torch.randint(0, n - config.crop_rings + 1, (1,), generator=generator))
+                         f"a view needs at least {COARSE_RING_STEP + 1}; leave it out of training")
+    start = int(torch.randint(0, n - length + 1, (1,), generator=generator))
     offset = torch.randn(3, generator=generator, dtype=torch.float64)
     offset = offset / offset.norm() * config.jitter_mm * float(torch.rand(1, generator=generator))
     lo, hi = config.scale_range
     scale = lo + (hi - lo) * float(torch.rand(1, generator=generator))
-    points = vessel.ring_origins_mm[start:start + config.crop_rings] + offset    # (crop, 3)
+    points = vessel.ring_origins_mm[start:start + length] + offset              # (length, 3)
     crop = tube(points, config.level, radius_mm=TEMPLATE_RADIUS_MM, ring_spacing_mm=RING_SPACING_MM,
                 ray_length_mm=RAY_LENGTH_MM)
     rings = crop.rings
