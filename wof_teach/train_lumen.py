@@ -21,6 +21,7 @@ With one training vessel an "epoch" is one step, as for the sphere tasks: the pa
 from __future__ import annotations
 
 import time
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -136,8 +137,10 @@ def draw_lumen_view(vessel: TrainingVessel, config: LumenFitConfig, generator: t
     lo, hi = config.scale_range
     scale = lo + (hi - lo) * float(torch.rand(1, generator=generator))
     points = vessel.ring_origins_mm[start:start + length] + offset              # (length, 3)
-    crop = tube(points, config.level, radius_mm=TEMPLATE_RADIUS_MM, ring_spacing_mm=RING_SPACING_MM,
-                ray_length_mm=RAY_LENGTH_MM)
+    with warnings.catch_warnings():     # a sharp bend was reported once, by training_vessels
+        warnings.simplefilter("ignore", UserWarning)
+        crop = tube(points, config.level, radius_mm=TEMPLATE_RADIUS_MM,
+                    ring_spacing_mm=RING_SPACING_MM, ray_length_mm=RAY_LENGTH_MM)
     rings = crop.rings
     origins, directions = rings.origins_mm[rings.ring].double(), rings.directions.double()
     step_mm = STEP_MM * scale
