@@ -126,8 +126,12 @@ def test_3d_view_draws_the_mesh(intro_page):
     size = frame.evaluate("() => { const c = document.querySelector('canvas');"
                           " return [c.width, c.height]; }")
     assert min(size) > 100, f"vtk.js canvas has size {size}"
-    png = frame_el.screenshot(path=str(SHOTS / "intro_3d.png"))
-    std, ink = _not_blank(png)
+    for _ in range(20):   # vtk.js draws its first frame when it is ready: allow it 10 s more
+        png = frame_el.screenshot(path=str(SHOTS / "intro_3d.png"))
+        std, ink = _not_blank(png)
+        if ink > 0.05:
+            break
+        page.wait_for_timeout(500)
     assert ink > 0.05, f"the 3D view looks empty: {ink:.3f} of its pixels differ from the background"
     assert std > 0.05, f"the 3D view is nearly uniform (pixel std {std:.3f})"
 
