@@ -38,7 +38,7 @@ from typing import NamedTuple
 import torch
 from torch import Tensor
 
-from wof_teach.priors import Mesh
+from wof_teach.priors import Mesh, side_keys
 
 from .intersections import self_intersections
 
@@ -177,8 +177,8 @@ def _edge_face_pairs(mesh: Mesh) -> tuple[Tensor, Tensor]:
 
     Edges used by exactly two faces only: a boundary edge has one face, a non-manifold edge more,
     and neither has a single dihedral angle."""
-    sides = mesh.faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2).sort(dim=1).values  # (3F, 2)
-    _, edge_id, count = torch.unique(sides, dim=0, return_inverse=True, return_counts=True)
+    keys = side_keys(mesh.faces, mesh.n_vertices).reshape(-1)                   # (3F,) ab, bc, ca
+    _, edge_id, count = torch.unique(keys, return_inverse=True, return_counts=True)
     owner = torch.arange(mesh.n_faces).repeat_interleave(3)                     # (3F,) e.g. 0,0,0,1,..
     order = torch.argsort(edge_id, stable=True)                                 # (3F,) grouped by edge
     interior = count[edge_id[order]] == 2                                       # (3F,)

@@ -99,10 +99,10 @@ def anticlockwise_next(mesh: Mesh) -> Tensor:
     # Find each side among the edges by its key (`side_keys`): the edges' keys are sorted.
     n = mesh.n_vertices
     undirected = torch.searchsorted(edges[:, 0] * n + edges[:, 1], side_keys(mesh.faces, n))  # (F, 3)
-    sides = torch.stack([mesh.faces, mesh.faces.roll(-1, dims=1)], dim=2)   # (F, 3, 2) ab, bc, ca
+    start, end = mesh.faces, mesh.faces.roll(-1, dims=1)                   # (F, 3) sides ab, bc, ca
     # edge_index column e is i -> j of edges[e], column E_u + e is j -> i.
-    forward = undirected + n_undirected * (sides[..., 0] > sides[..., 1])  # (F, 3) a->b, b->c, c->a
-    backward = undirected + n_undirected * (sides[..., 0] < sides[..., 1])  # b->a, c->b, a->c
+    forward = undirected + n_undirected * (start > end)                    # (F, 3) a->b, b->c, c->a
+    backward = undirected + n_undirected * (start < end)                   # b->a, c->b, a->c
     following = torch.full((2 * n_undirected,), 2 * n_undirected, dtype=torch.int64,
                            device=edges.device)
     # Around a: b->a is followed by c->a (backward ab, forward ca); around b: c->b by a->b;

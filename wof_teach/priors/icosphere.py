@@ -14,7 +14,7 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from .hierarchy import Hierarchy, nearest_parents
-from .mesh import Mesh
+from .mesh import Mesh, side_keys
 
 GOLDEN = (1.0 + math.sqrt(5.0)) / 2.0
 # The 12 vertices (0, +-1, +-GOLDEN) and their cyclic permutations (scaled onto the unit sphere
@@ -75,10 +75,11 @@ def subdivide(vertices: Tensor, faces: Tensor) -> tuple[Tensor, Tensor]:
         faces (4F, 3): face 4f + i is child i of old face f (i = 0, 1, 2 at its corners a, b, c;
             i = 3 the middle triangle), orientation kept.
     """
-    sides = faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2).sort(dim=1).values  # (3F, 2) ab, bc, ca
-    # The same unique() as unique_edges, so edge e's midpoint becomes vertex V + e;
-    # side_edge[3f + s] = e says side s of face f is edge e.
-    edges, side_edge = torch.unique(sides, dim=0, return_inverse=True)    # (E, 2), (3F,)
+    # The same unique() of side keys as unique_edges, so edge e's midpoint becomes vertex V + e;
+    # side_edge[3f + s] = e says side s (ab, bc, ca) of face f is edge e.
+    n = len(vertices)
+    keys, side_edge = torch.unique(side_keys(faces, n).reshape(-1), return_inverse=True)  # (E,), (3F,)
+    edges = torch.stack([keys // n, keys % n], dim=1)                     # (E, 2)
     midpoints = F.normalize(vertices[edges[:, 0]] + vertices[edges[:, 1]], dim=1)  # (E, 3)
     m_ab, m_bc, m_ca = (len(vertices) + side_edge.reshape(-1, 3)).unbind(dim=1)  # (F,) each
     a, b, c = faces.unbind(dim=1)

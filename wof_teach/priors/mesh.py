@@ -48,9 +48,8 @@ def side_keys(faces: Tensor, n: int) -> Tensor:
     Returns:
         (F, 3) int64 keys of each face's sides ab, bc, ca.
     """
-    a, b, c = faces.unbind(dim=1)                                              # (F,) each
-    first, second = torch.stack([a, b, c], dim=1), torch.stack([b, c, a], dim=1)  # (F, 3) each
-    return torch.minimum(first, second) * n + torch.maximum(first, second)
+    following = faces.roll(-1, dims=1)                                         # (F, 3) b, c, a
+    return torch.minimum(faces, following) * n + torch.maximum(faces, following)
 
 
 @dataclass(frozen=True, eq=False)  # eq=False: fields are tensors, compare them yourself
