@@ -183,6 +183,13 @@ def _grid_sample_parallel(volume: Tensor, grid: Tensor) -> Tensor:
     return out.reshape(b, chunks * per, s)[:, :r]                                 # (B, R, S)
 
 
+def image_caster(image_hu: np.ndarray | Tensor, affine: np.ndarray | Tensor) -> RayCaster:
+    """A RayCaster over a CT (I, J, K) in HU, sampled in float32, on the grid of `affine` (4, 4),
+    voxel index -> world mm (e.g. a Subject's image_hu and affine)."""
+    return RayCaster(torch.as_tensor(image_hu, dtype=torch.float32),
+                     torch.as_tensor(affine, dtype=torch.float64))
+
+
 def normalize_hu(samples_hu: Tensor, window_hu: tuple[float, float] = HU_WINDOW) -> Tensor:
     """Map a HU window linearly to [-1, 1], clipping outside it (the networks' input scale)."""
     lo, hi = window_hu

@@ -140,8 +140,7 @@ def training_scan(subject: io.Subject, task: SphereTask) -> TrainingScan:
     if task.landmark not in subject.landmarks_mm:
         raise ValueError(f"{where}: no landmark {task.landmark!r} for task {task.name!r} "
                          f"(has {sorted(subject.landmarks_mm) or 'none'})")
-    caster = raycast.RayCaster(torch.as_tensor(subject.image_hu, dtype=torch.float32),
-                               torch.as_tensor(subject.affine, dtype=torch.float64))
+    caster = raycast.image_caster(subject.image_hu, subject.affine)
     return TrainingScan(caster, task.mask_rays(subject.masks, subject.affine),
                         torch.as_tensor(subject.landmarks_mm[task.landmark], dtype=torch.float64),
                         str(where))
@@ -230,8 +229,7 @@ def subject_rays(task: SphereTask, subject: io.Subject, config: FitConfig) -> tu
                          f"{task.name!r} (has {sorted(subject.landmarks_mm) or 'none'})")
     seed = torch.as_tensor(subject.landmarks_mm[task.landmark], dtype=torch.float64)
     origins, directions = raycast.template_rays(icosphere(config.level, dtype=torch.float64), seed)
-    caster = raycast.RayCaster(torch.as_tensor(subject.image_hu, dtype=torch.float32),
-                               torch.as_tensor(subject.affine, dtype=torch.float64))
+    caster = raycast.image_caster(subject.image_hu, subject.affine)
     return origins, directions, caster.sample(origins.float(), directions.float(), config.n_samples, config.step_mm)
 
 

@@ -107,8 +107,7 @@ def training_vessels(subject: io.Subject, names: Sequence[str] | None = None) ->
     missing = sorted(set(names or ()) - {c.name for c in chosen})
     if missing:
         raise ValueError(f"{where}: no vessel named {missing} (has {[c.name for c in subject.centerlines]})")
-    caster = raycast.RayCaster(torch.as_tensor(subject.image_hu, dtype=torch.float32),
-                               torch.as_tensor(subject.affine, dtype=torch.float64))
+    caster = raycast.image_caster(subject.image_hu, subject.affine)
     masks = MaskRays.from_masks({LUMEN: subject.masks[LUMEN]}, subject.affine)
     return [TrainingVessel(c.name, vessel_rays(c).mesh.rings.origins_mm.double(), caster, masks)
             for c in chosen]
@@ -206,8 +205,7 @@ def predict_lumen(model: SphereModel, subject: io.Subject, prior: str = "tube", 
                          f"from the centerlines)")
     model.eval()
     device = next(model.parameters()).device
-    caster = raycast.RayCaster(torch.as_tensor(subject.image_hu, dtype=torch.float32),
-                               torch.as_tensor(subject.affine, dtype=torch.float64))
+    caster = raycast.image_caster(subject.image_hu, subject.affine)
     radii, surfaces = {}, {}
     for centerline in subject.centerlines:
         rays = vessel_rays(centerline, prior, level=level)

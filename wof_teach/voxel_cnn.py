@@ -172,7 +172,7 @@ def voxel_scan(subject: Any, config: VoxelCNNConfig, *, with_masks: bool = True)
     affine = torch.as_tensor(subject.affine, dtype=torch.float64)
     masks = {s: raycast.RayCaster(torch.as_tensor(subject.masks[s], dtype=torch.float32), affine, fill=0.0)
              for s in config.structures} if with_masks else {}
-    return VoxelScan(raycast.RayCaster(torch.as_tensor(subject.image_hu, dtype=torch.float32), affine),
+    return VoxelScan(raycast.image_caster(subject.image_hu, affine),
                      masks, torch.as_tensor(subject.landmarks_mm[config.landmark], dtype=torch.float64))
 
 
