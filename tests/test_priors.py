@@ -519,6 +519,49 @@ def test_tube_along_a_smooth_helix_does_not_warn():
         tube(_helix(), 4)
 
 
+def test_tangent_smoothing_keeps_a_circle_exact_and_the_origins_in_place():
+    """On a circle of radius 20 mm a symmetric Gaussian of tangents points along the tangent
+    (closed form: the sideways parts cancel), away from the ends; the ring origins do not move."""
+    s = torch.linspace(0.0, 30.0, 301, dtype=torch.float64)
+    circle = torch.stack([20 * torch.cos(s / 20), 20 * torch.sin(s / 20), torch.zeros_like(s)], 1)
+    plain, smooth = tube(circle, 2, radius_mm=6.4), tube(circle, 2, radius_mm=6.4, tangent_sigma_mm=2.0)
+    assert torch.equal(plain.rings.origins_mm, smooth.rings.origins_mm)
+    arc = smooth.rings.arclength_mm
+    exact = torch.stack([-torch.sin(arc / 20), torch.cos(arc / 20), torch.zeros_like(arc)], 1)
+    interior = (arc > 6.0) & (arc < arc[-1] - 6.0)                  # beyond 3 sigma of the ends
+    assert interior.sum() > 30
+    # 1e-5: the rings lie on the 0.1 mm polyline through the circle, not on the circle itself
+    torch.testing.assert_close(smooth.rings.tangents[interior], exact[interior], atol=1e-5, rtol=0)
+
+
+def test_tangent_smoothing_lets_a_noisy_centerline_carry_gem_geometry():
+    """A straight centerline sampled every 0.5 mm with one point 0.4 mm off (extraction noise):
+    unsmoothed, the ring planes on either side of it tilt by about 20 degrees in opposite
+    directions 1 mm apart, so the 6.4 mm rings cross and the GEM geometry refuses the mesh; with tangents smoothed over 2 mm
+    the planes tilt by under 5 degrees and the geometry builds. The origins stay on the points."""
+    from wof_teach.nn.gem_geometry import gem_geometry as geometry
+    x = torch.arange(0.0, 10.01, 0.5, dtype=torch.float64)
+    noisy = torch.stack([x, torch.zeros_like(x), torch.zeros_like(x)], 1)
+    noisy[10, 1] = 0.4
+    with pytest.warns(UserWarning, match="bends with a radius of curvature"):
+        folded = tube(noisy, 4, radius_mm=6.4, ray_length_mm=6.4)
+    with pytest.raises(ValueError, match="nearly opposite"):
+        geometry(folded)
+    smooth = tube(noisy, 4, radius_mm=6.4, ray_length_mm=6.4, tangent_sigma_mm=2.0)
+    assert torch.equal(smooth.rings.origins_mm, folded.rings.origins_mm)
+    tilt = torch.rad2deg(torch.arccos(smooth.rings.tangents[:, 0].clamp(-1, 1)))   # from the x axis
+    assert float(tilt.max()) < 5.0
+    geometry(smooth)
+
+
+def test_tangent_smoothing_warns_where_it_is_not_enough():
+    corner = torch.tensor([[0.0, 0.0, 0.0], [5.0, 0.0, 0.0], [5.0, 5.0, 0.0]], dtype=torch.float64)
+    with pytest.warns(UserWarning, match=r"ring \d+ turns with a radius of curvature of .* after tangent"):
+        tube(corner, 4, ray_length_mm=6.4, tangent_sigma_mm=0.5)
+    with pytest.raises(ValueError, match="tangent_sigma_mm"):
+        tube(corner, 4, tangent_sigma_mm=-1.0)
+
+
 # ---------------------------------------------------------------- mesh container
 
 

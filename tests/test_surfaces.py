@@ -143,3 +143,22 @@ def test_ring_median_filter_matches_numpy_medians_on_random_values():
             assert got[v, c] == pytest.approx(expected, abs=1e-12)
     with pytest.raises(ValueError, match="one row per mesh vertex"):
         ring_median_filter(values[:-1], mesh, 0.5)
+
+
+def test_capped_cylinder_is_closed_and_encloses_the_prism():
+    """A 48-gon cylinder of radius 6.4 mm and length 10 mm, capped: Euler characteristic 2, every
+    edge in two faces, outward orientation, and the volume of the prism, n/2 r^2 sin(2 pi/n) L."""
+    from wof_teach.priors import cylinder
+    from wof_teach.surfaces import capped
+    open_tube = cylinder(4, length_mm=10.0, radius_mm=6.4, ring_spacing_mm=0.5, dtype=torch.float64)
+    closed = capped(open_tube)
+    assert closed.vertices.shape[0] == open_tube.vertices.shape[0] + 2          # one centre per end
+    faces = closed.faces.numpy()
+    undirected = np.sort(faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+    edges, counts = np.unique(undirected, axis=0, return_counts=True)
+    assert (counts == 2).all()
+    assert closed.vertices.shape[0] - len(edges) + len(faces) == 2
+    v = closed.vertices.numpy()[faces]                                           # (F, 3, 3)
+    volume = np.einsum("fi,fi->f", v[:, 0], np.cross(v[:, 1], v[:, 2])).sum() / 6
+    assert volume == pytest.approx(48 / 2 * 6.4 ** 2 * np.sin(2 * np.pi / 48) * 10.0, rel=1e-9)
+    assert capped(closed).faces.shape == closed.faces.shape                     # closed stays as is

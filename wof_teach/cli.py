@@ -7,9 +7,9 @@ file or argument and what is wrong, with exit code 2.
     wof --version
     wof doctor          check that this machine can run the book (torch, off-screen 3D)
     wof pretrain --data DIR... --out mae.pt [--config teach|paper] [--steps N] [--resume]
-    wof fit      --task pericardium|lv-myo --train SUBJECT [...] --out model.pt
+    wof fit      --task pericardium|lv-myo|lumen --train SUBJECT [...] --out model.pt
                  [--model gat|gem-cnn|gem-unet] [--encoder conv|mae|mae-tuned] [--head linear|boundary]
-                 [--steps N] [--seed S]
+                 [--prior tube|cylinder] [--vessel NAME ...] [--steps N] [--seed S]
     wof predict  --model model.pt --subject SUBJECT [...] --out OUTDIR [--format .vtp .stl .ply]
 
 Data-parallel pretraining: launch the same command under torchrun, e.g.
@@ -149,15 +149,37 @@ def fit(args: argparse.Namespace) -> int:
     """Fit a one-shot model on annotated subject folders and write its checkpoint."""
     from wof_teach import pipeline
 
+    if args.task == "lumen":
+        return _fit_lumen(args, pipeline)
+    sphere_only = [f"--{k}" for k in ("prior", "vessel") if getattr(args, k) is not None]
+    if sphere_only:
+        raise ValueError(f"{' '.join(sphere_only)}: only for --task lumen (the {args.task} task casts "
+                         f"from a landmark)")
     if args.harmonic_mm is not None and args.harmonic_mm < 0:
         raise ValueError(f"--harmonic-mm {args.harmonic_mm}: give a threshold in mm, or 0 for no filter")
     extra = {} if args.harmonic_mm is None else {"harmonic_mm": args.harmonic_mm}
     result = pipeline.fit_checkpoint(args.task, args.train, args.out, graph=args.model,
-                                     encoder=args.encoder, head=args.head, level=args.level,
+                                     encoder=args.encoder, head=args.head,
+                                     level=pipeline.DEFAULT_LEVEL if args.level is None else args.level,
                                      steps=args.steps, seed=args.seed,
                                      progress=not args.no_progress, **extra)
     print(f"wof fit: {args.task}, {len(result.losses)} steps in {result.seconds / 60:.1f} min, "
           f"last loss {result.losses[-1]:.2f} mm; wrote {result.path}")
+    return EXIT_OK
+
+
+def _fit_lumen(args: argparse.Namespace, pipeline) -> int:
+    """`wof fit --task lumen`: the tube model on the subjects' centerlines (train_lumen)."""
+    sphere_only = [f"--{k.replace('_', '-')}" for k in ("encoder", "head", "level", "harmonic_mm")
+                   if getattr(args, k) is not None]
+    if sphere_only:
+        raise ValueError(f"{' '.join(sphere_only)}: not for --task lumen (its rays, 48 per ring, and "
+                         f"its tube ray encoder are the paper's; choose --model and --prior)")
+    result = pipeline.fit_lumen_checkpoint(args.train, args.out, graph=args.model, prior=args.prior,
+                                           vessels=args.vessel, steps=args.steps, seed=args.seed,
+                                           progress=not args.no_progress)
+    print(f"wof fit: lumen, {len(result.losses)} steps in {result.seconds / 60:.1f} min, "
+          f"last loss {result.losses[-1]:.3f} mm^2; wrote {result.path}")
     return EXIT_OK
 
 
@@ -234,13 +256,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(run=pretrain)
 
     p = sub.add_parser("fit", help="fit a one-shot model on one (or a few) annotated subject folders")
-    p.add_argument("--task", required=True, choices=["pericardium", "lv-myo"], help="what to mesh")
+    p.add_argument("--task", required=True, choices=["pericardium", "lv-myo", "lumen"], help="what to mesh")
     p.add_argument("--train", nargs="+", required=True, metavar="SUBJECT",
-                   help="annotated subject folders (the task's masks and landmark)")
+                   help="annotated subject folders (the task's masks and landmark; for the lumen "
+                        "masks/lumen.nii.gz and centerlines.json)")
     p.add_argument("--out", required=True, help="checkpoint file to write (atomically)")
     p.add_argument("--model", choices=["gat", "gem-cnn", "gem-unet"],
-                   help="graph network (default: gat for the pericardium, gem-unet for the LV; "
-                        "see pipeline.DEFAULTS for the measurements behind them)")
+                   help="graph network (default: gat for the pericardium, gem-unet for the LV and "
+                        "the lumen; see pipeline.DEFAULTS for the measurements behind them)")
+    p.add_argument("--prior", choices=["tube", "cylinder"],
+                   help="lumen only: the graph follows the centerline (tube, default) or is straight "
+                        "(cylinder)")
+    p.add_argument("--vessel", nargs="+", metavar="NAME",
+                   help="lumen only: train on these vessels of centerlines.json (one: the paper's "
+                        "'CL'); default every vessel ('Pat')")
     p.add_argument("--encoder", choices=["conv", "conv-pos", "mae", "mae-tuned"],
                    help="ray encoder: the 1D ResNet (conv-pos: with a ray-position channel), the "
                         "shipped MAE frozen, or fine-tuned (default: conv for the pericardium, mae for the LV)")
@@ -248,8 +277,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="read-out: the paper's linear layer on each vertex's graph feature, or the "
                         "boundary head (a soft argmax on the ray's own samples under the graph's "
                         "prior; see nn.boundary); default: the task's, pipeline.DEFAULTS")
-    p.add_argument("--level", type=int, default=3, help="icosphere level of the template (default 3 "
-                                                         "= 642 rays on CPU; the paper uses 4)")
+    p.add_argument("--level", type=int, help="icosphere level of the template (default 3 "
+                                              "= 642 rays on CPU; the paper uses 4)")
     p.add_argument("--steps", type=int, help="optimiser steps of 10 views (default: the task's; "
                                               "appendix A.3 is 280)")
     p.add_argument("--seed", type=int, default=0, help="seed of the weights and of every view")
@@ -263,7 +292,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("predict", help="mesh subject folders with a fitted model")
     p.add_argument("--model", required=True, help="checkpoint written by wof fit")
     p.add_argument("--subject", nargs="+", required=True, metavar="SUBJECT",
-                   help="subject folders (image and the task's landmark)")
+                   help="subject folders (image and the task's landmark, or centerlines.json for the lumen)")
     p.add_argument("--out", required=True, help="output folder (one subject: straight into it; "
                                                 "several: one folder each, named after it)")
     p.add_argument("--format", nargs="+", default=[".vtp"], metavar="EXT",

@@ -19,11 +19,14 @@ from tqdm.auto import tqdm
 from wof_teach import checkpoint, io, mae, train
 from wof_teach.model import ModelSpec, SphereModel, build_model
 from wof_teach.nn.boundary import PRIOR_WIDTH
-from wof_teach.priors import icosphere
-from wof_teach.surfaces import MESH_FORMATS, write_mesh
-from wof_teach.tasks import SphereTask, get_task
+from wof_teach.priors import Mesh, icosphere
+from wof_teach.surfaces import MESH_FORMATS, capped, write_mesh
+from wof_teach.tasks import TASKS, SphereTask, get_task
+from wof_teach.tasks.lumen import LUMEN
 from wof_teach.schedule import cycles_steps
 from wof_teach.train import FitConfig, FitLog, fit, paper_config, predict, training_scan, with_harmonic_degrees
+from wof_teach.train_lumen import (LumenFitConfig, build_lumen_model, fit_lumen, predict_lumen,
+                                   training_vessels)
 
 MESHES_DIR = "meshes"
 # CPU trade-off: a level-4 step (2562 rays) costs ~5x a level-3 step (642 rays); the paper uses 4.
@@ -81,6 +84,12 @@ DEFAULTS = {"pericardium": FitDefaults("gat", "conv", head="boundary", prior_wid
             "lv-myo": FitDefaults("gem-unet", "mae", head="boundary", intensity=True)}
 
 
+# The lumen task (tasks.lumen, train_lumen) is not a SphereTask: its rays start on centerlines.
+# Default: the paper's best (Table 4), GEM-UNet with the tube prior.
+LUMEN_DEFAULT_GRAPH = "gem-unet"
+TASK_NAMES = (*TASKS, LUMEN)     # what `wof fit --task` accepts
+
+
 def default_spec(task: SphereTask, *, level: int = DEFAULT_LEVEL, graph: str | None = None,
                  encoder: str | None = None, head: str | None = None) -> ModelSpec:
     """The ModelSpec `wof fit` builds for `task`: DEFAULTS[task.name] for every part not named,
@@ -125,6 +134,8 @@ def fit_checkpoint(task_name: str, train_paths: Sequence[str | Path], out: str |
             commit that made a shipped checkpoint).
         config_changes: any other FitConfig field.
     """
+    if task_name == LUMEN:
+        raise ValueError("task 'lumen': use fit_lumen_checkpoint (it takes a prior, not a head or encoder)")
     task = get_task(task_name)
     spec = default_spec(task, level=level, graph=graph, encoder=encoder, head=head)
     config = default_config(task, level=level, seed=seed, steps=steps, **config_changes)
@@ -145,6 +156,51 @@ def fit_checkpoint(task_name: str, train_paths: Sequence[str | Path], out: str |
     record = {"format": checkpoint.FORMATS["fit"], "task": task.name, "model_spec": spec.to_record(),
               "config": config.to_record(), "weights": model.cpu().state_dict(),
               "training": {"subjects": [str(s.path) for s in subjects], "losses": log.losses,
+                           "seconds": log.seconds, "torch": str(torch.__version__)},
+              "provenance": dict(provenance or {})}
+    return FitResult(checkpoint.save_checkpoint(record, out), log.losses, log.seconds)
+
+
+def fit_lumen_checkpoint(train_paths: Sequence[str | Path], out: str | Path, *, graph: str | None = None,
+                         prior: str | None = None, vessels: Sequence[str] | None = None,
+                         steps: int | None = None, seed: int = 0, progress: bool = True,
+                         provenance: dict[str, Any] | None = None, **config_changes: Any) -> FitResult:
+    """`wof fit --task lumen`: fit a tube model on the annotated vessels of `train_paths`.
+
+    Args:
+        train_paths: subject folders with masks/lumen.nii.gz and centerlines.json.
+        out: checkpoint file (written atomically).
+        graph: "gat", "gem-cnn" or "gem-unet" (default LUMEN_DEFAULT_GRAPH).
+        prior: "tube" or "cylinder" (default tube).
+        vessels: train only on the vessels of these names (one name: the paper's "CL"); default
+            every vessel of every subject ("Pat").
+        steps, seed, config_changes: LumenFitConfig fields (default: the paper's schedule).
+        provenance: plain values stored under the record's "provenance".
+    """
+    graph = graph or LUMEN_DEFAULT_GRAPH
+    config = LumenFitConfig(**{"prior": prior or "tube", "seed": seed,
+                               **({} if steps is None else {"steps": steps}), **config_changes})
+    out = _checked_output_file(out, "--out")
+    if not train_paths:
+        raise ValueError("--train: name at least one annotated subject folder")
+    subjects = [io.load_subject(p, require=[LUMEN, io.CENTERLINES]) for p in train_paths]
+    training = [v for s in subjects for v in training_vessels(s, vessels)]
+    torch.manual_seed(config.seed)
+    model = build_lumen_model(graph).to(_device())
+    bar = tqdm(total=config.steps, desc="wof fit lumen", unit="step", disable=not progress)
+
+    def advance(step: int, loss_mm2: float) -> None:
+        bar.set_postfix(loss_mm2=f"{loss_mm2:.3f}", refresh=False)
+        bar.update()
+
+    try:
+        log = fit_lumen(model, training, config, advance)
+    finally:
+        bar.close()
+    record = {"format": checkpoint.FORMATS["fit"], "task": LUMEN, "model_spec": {"graph": graph},
+              "config": config.to_record(), "weights": model.cpu().state_dict(),
+              "training": {"subjects": [str(s.path) for s in subjects],
+                           "vessels": [v.name for v in training], "losses": log.losses,
                            "seconds": log.seconds, "torch": str(torch.__version__)},
               "provenance": dict(provenance or {})}
     return FitResult(checkpoint.save_checkpoint(record, out), log.losses, log.seconds)
@@ -183,9 +239,24 @@ class FittedModel(NamedTuple):
     record: dict[str, Any]
 
 
-def load_fitted(path: str | Path) -> FittedModel:
-    """The model, task and settings in a `wof fit` checkpoint (weights_only: no code runs)."""
+class LumenFitted(NamedTuple):
+    model: SphereModel
+    config: LumenFitConfig
+    record: dict[str, Any]
+
+
+def load_fitted(path: str | Path) -> FittedModel | LumenFitted:
+    """The model, task and settings in a `wof fit` checkpoint (weights_only: no code runs): a
+    FittedModel for the sphere tasks, a LumenFitted for the lumen."""
     record = checkpoint.read_checkpoint(path, "fit")
+    if record.get("task") == LUMEN:
+        try:
+            model = build_lumen_model(record["model_spec"]["graph"])
+            config = LumenFitConfig.from_record(record["config"])
+            model.load_state_dict(record["weights"])
+        except (KeyError, TypeError, ValueError, RuntimeError) as err:
+            raise ValueError(f"{path}: a lumen fit checkpoint with unreadable settings ({err})") from None
+        return LumenFitted(model.to(_device()).eval(), config, record)
     try:
         task = get_task(record["task"])
         spec = ModelSpec(**record["model_spec"])
@@ -215,13 +286,14 @@ def predict_folders(model_path: str | Path, subject_paths: Sequence[str | Path],
     fitted = load_fitted(model_path)
     if not subject_paths:
         raise ValueError("--subject: name at least one subject folder")
-    subjects = [io.load_subject(p, require=[fitted.task.landmark]) for p in subject_paths]
+    needs = io.CENTERLINES if isinstance(fitted, LumenFitted) else fitted.task.landmark
+    subjects = [io.load_subject(p, require=[needs]) for p in subject_paths]
     names = [Path(p).resolve().name for p in subject_paths]
     if len(set(names)) < len(names):
         raise ValueError(f"--subject: folder names repeat ({', '.join(names)}); each subject's output "
                          "folder is named after it")
     out = _checked_output_dir(out, overwrite)
-    template = icosphere(fitted.config.level)          # one template: its geometry is cached on it
+    template = None if isinstance(fitted, LumenFitted) else icosphere(fitted.config.level)  # geometry cached on it
     with io.atomic_folder(out, overwrite=overwrite) as tmp:
         folders = []
         for subject, name in tqdm(list(zip(subjects, names)), desc="wof predict", unit="subject",
@@ -229,14 +301,39 @@ def predict_folders(model_path: str | Path, subject_paths: Sequence[str | Path],
             dest = tmp if len(subjects) == 1 else tmp / name
             (dest / io.MASKS_DIR).mkdir(parents=True)
             (dest / MESHES_DIR).mkdir()
-            result = predict(fitted.model, fitted.task, subject, fitted.config, template=template)
-            for structure, mask in result.masks.items():
+            masks, surfaces = _predicted(fitted, subject, template)
+            for structure, mask in masks.items():
                 io.write_mask(dest / io.MASKS_DIR / f"{structure}{io.NIFTI_SUFFIX}", mask, subject.affine)
-            for surface, mesh in result.surfaces.items():
+            for surface, mesh in surfaces.items():
                 for suffix in formats:
                     write_mesh(mesh, dest / MESHES_DIR / f"{surface}{suffix}")
             folders.append(out if len(subjects) == 1 else out / name)
     return folders
+
+
+def _predicted(fitted: FittedModel | LumenFitted, subject: io.Subject,
+               template: Mesh | None) -> tuple[dict[str, Any], dict[str, Mesh]]:
+    """The masks (structure -> (I, J, K) bool) and meshes (file stem -> world mm) to write for
+    `subject`: the task's, or for the lumen one mask and a closed mesh per vessel (lumen_<vessel>)."""
+    if isinstance(fitted, LumenFitted):
+        result = predict_lumen(fitted.model, subject, fitted.config.prior, level=fitted.config.level)
+        stems = _vessel_file_stems(list(result.surfaces))
+        return {LUMEN: result.mask}, {stems[name]: capped(mesh) for name, mesh in result.surfaces.items()}
+    result = predict(fitted.model, fitted.task, subject, fitted.config, template=template)
+    return result.masks, result.surfaces
+
+
+def _vessel_file_stems(names: Sequence[str]) -> dict[str, str]:
+    """vessel name -> lumen_<name> with every character but letters, digits, '-' and '_' as '_'
+    (a name from centerlines.json may hold '/' or spaces); repeats get _2, _3, .."""
+    stems: dict[str, str] = {}
+    for name in names:
+        stem = f"{LUMEN}_" + "".join(c if c.isascii() and (c.isalnum() or c in "-_") else "_" for c in name)
+        base, k = stem, 2
+        while stem in stems.values():
+            stem, k = f"{base}_{k}", k + 1
+        stems[name] = stem
+    return stems
 
 
 def _device() -> torch.device:

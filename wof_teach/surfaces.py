@@ -112,6 +112,15 @@ def voxelize(mesh: Mesh, affine: np.ndarray, shape: tuple[int, int, int]) -> np.
     return (np.cumsum(toggles[:n_i], axis=0, dtype=np.int32) % 2).astype(bool)         # (I, J, K)
 
 
+def capped(mesh: Mesh) -> Mesh:
+    """`mesh` closed: every loop of boundary edges (a tube's two ends) gets a fan of triangles to
+    the loop's centroid, oriented like the mesh, as `voxelize` closes it; a closed mesh comes back
+    with the same vertices and faces. Positions as in `mesh` (world mm)."""
+    vertices = mesh.vertices.detach().cpu()
+    points, faces = _capped(vertices.double().numpy(), mesh.faces.cpu().numpy())
+    return Mesh(torch.as_tensor(points, dtype=vertices.dtype), torch.as_tensor(faces, dtype=torch.int64))
+
+
 def _capped(points: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Close every boundary loop with a fan to its centroid: (V', 3) points, (F', 3) faces.
 

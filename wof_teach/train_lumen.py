@@ -23,8 +23,8 @@ from __future__ import annotations
 import time
 import warnings
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
-from typing import NamedTuple
+from dataclasses import asdict, dataclass
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
@@ -38,8 +38,9 @@ from wof_teach.priors import Mesh, cylinder, tube
 from wof_teach.schedule import adamw_with_schedule, cycles_steps, optimise
 from wof_teach.tasks.base import MaskRays
 from wof_teach.tasks.lumen import (LEVEL, LUMEN, N_SAMPLES, PRIORS, RAY_LENGTH_MM, RING_SPACING_MM,
-                                   STEP_MM, TEMPLATE_RADIUS_MM, VesselRays, lumen_loss, lumen_mask,
-                                   lumen_surface, lumen_targets_mm, vessel_rays)
+                                   STEP_MM, TANGENT_SIGMA_MM, TEMPLATE_RADIUS_MM, VesselRays,
+                                   check_centerlines_inside, lumen_loss, lumen_mask, lumen_surface,
+                                   lumen_targets_mm, vessel_rays)
 
 COARSE_RING_STEP = 8     # GEM-UNet at level 4 pools to levels 2 and 1: every 4th, then 8th ring
 
@@ -76,6 +77,15 @@ class LumenFitConfig:
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
 
+    def to_record(self) -> dict[str, Any]:
+        """Plain values for a checkpoint (tuples become lists)."""
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+
+    @classmethod
+    def from_record(cls, record: dict[str, Any]) -> LumenFitConfig:
+        tuples = {k: tuple(record[k]) for k in ("betas", "scale_range") if k in record}
+        return cls(**{**record, **tuples})
+
 
 def build_lumen_model(graph: str = "gem-unet") -> SphereModel:
     """A fresh tube model: the paper's tube ray encoder (TUBE_BLOCKS, 32 samples) and a graph
@@ -103,6 +113,7 @@ def training_vessels(subject: io.Subject, names: Sequence[str] | None = None) ->
         raise ValueError(f"{where}: no masks/{LUMEN}.nii.gz to train the lumen on")
     if not subject.centerlines:
         raise ValueError(f"{where}: no centerlines.json (the lumen task casts from the centerlines)")
+    check_centerlines_inside(subject)
     chosen = [c for c in subject.centerlines if names is None or c.name in names]
     missing = sorted(set(names or ()) - {c.name for c in chosen})
     if missing:
@@ -136,10 +147,13 @@ def draw_lumen_view(vessel: TrainingVessel, config: LumenFitConfig, generator: t
     lo, hi = config.scale_range
     scale = lo + (hi - lo) * float(torch.rand(1, generator=generator))
     points = vessel.ring_origins_mm[start:start + length] + offset              # (length, 3)
+    # one ring per point: on a bend the chords between rings are a little shorter than 0.5 mm
+    spacing_mm = float((points[1:] - points[:-1]).norm(dim=1).sum()) / (length - 1)
     with warnings.catch_warnings():     # a sharp bend was reported once, by training_vessels
         warnings.simplefilter("ignore", UserWarning)
         crop = tube(points, config.level, radius_mm=TEMPLATE_RADIUS_MM,
-                    ring_spacing_mm=RING_SPACING_MM, ray_length_mm=RAY_LENGTH_MM)
+                    ring_spacing_mm=spacing_mm, ray_length_mm=RAY_LENGTH_MM,
+                    tangent_sigma_mm=TANGENT_SIGMA_MM)
     rings = crop.rings
     origins, directions = rings.origins_mm[rings.ring].double(), rings.directions.double()
     step_mm = STEP_MM * scale
@@ -203,6 +217,7 @@ def predict_lumen(model: SphereModel, subject: io.Subject, prior: str = "tube", 
     if not subject.centerlines:
         raise ValueError(f"{subject.path or 'subject'}: no centerlines.json (the lumen task casts "
                          f"from the centerlines)")
+    check_centerlines_inside(subject)
     model.eval()
     device = next(model.parameters()).device
     caster = raycast.image_caster(subject.image_hu, subject.affine)

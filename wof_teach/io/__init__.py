@@ -9,7 +9,7 @@ layouts into subject folders: MM-WHS label maps, ASOCA NRRD + centerlines), chap
 from .atomic import atomic_folder
 from .convert import (MMWHS_CODES, PERICARDIUM_CLOSING_MM, convert_asoca, convert_mmwhs, label_codes,
                       mask_center_mm, mmwhs_masks)
-from .coords import voxel_to_world, world_to_voxel
+from .coords import outside_image, voxel_to_world, world_to_voxel
 from .load import NIFTI_ERRORS, VESSEL_KEYS, load_masks, load_subject
 from .nrrd import LPS, RAS, NrrdImage, nrrd_affine, read_nrrd, write_nrrd
 from .save import (GZIP_LEVEL, GZIP_MTIME, INT16, JSON_DECIMALS, NIFTI_XFORM_SCANNER,
@@ -25,5 +25,6 @@ __all__ = [
     "PERICARDIUM_CLOSING_MM", "RAS", "STRUCTURES", "VESSEL_KEYS", "Centerline", "NrrdImage",
     "PathLike", "Subject", "SubjectError", "atomic_folder", "convert_asoca", "convert_mmwhs",
     "label_codes", "load_masks", "load_subject", "mask_center_mm", "mmwhs_masks", "nrrd_affine",
-    "read_nrrd", "save_subject", "voxel_to_world", "world_to_voxel", "write_mask", "write_nrrd",
+    "outside_image", "read_nrrd", "save_subject", "voxel_to_world", "world_to_voxel", "write_mask",
+    "write_nrrd",
 ]

@@ -12,11 +12,11 @@ from pathlib import Path
 import numpy as np
 from scipy import ndimage
 
-from .coords import voxel_to_world, world_to_voxel
+from .coords import outside_image, voxel_to_world, world_to_voxel
 from .load import _read_nifti
 from .nrrd import LPS, LPS_TO_RAS, NRRD_SPACES, RAS, read_nrrd
 from .save import save_subject
-from .subject import (HALF_VOXEL, Centerline, PathLike, Subject, _check_affine, _check_centerlines,
+from .subject import (Centerline, PathLike, Subject, _check_affine, _check_centerlines,
                       _check_grid, _check_image, _error, _mask_from_values)
 
 # MM-WHS label codes (Zhuang et al. 2019). Names that are subject structures become masks; all of
@@ -215,7 +215,7 @@ def _check_frame(line: Centerline, affine: np.ndarray, shape: tuple[int, ...], i
     """A centerline lies inside the image and, given a lumen mask, mostly inside the lumen: with an
     image centred near the world origin a frame mix-up (x, y negated) can stay inside the image."""
     ijk = world_to_voxel(affine, line.points_mm)  # (N, 3)
-    outside = np.any((ijk < -HALF_VOXEL) | (ijk > np.asarray(shape) - HALF_VOXEL), axis=1)  # (N,)
+    outside = outside_image(affine, shape, line.points_mm)  # (N,)
     k = int(np.argmax(outside))
     if outside.any():
         where, found = image_path, (f"{int(outside.sum())} of {len(ijk)} points lie outside the image "

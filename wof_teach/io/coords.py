@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import numpy as np
 
+HALF_VOXEL = 0.5  # voxel centres sit at integer indices, so the image spans -0.5 .. n - 0.5
+
 
 def voxel_to_world(affine: np.ndarray, ijk: np.ndarray) -> np.ndarray:
     """Map voxel coordinates to world positions.
@@ -36,6 +38,14 @@ def world_to_voxel(affine: np.ndarray, xyz_mm: np.ndarray) -> np.ndarray:
     affine, xyz_mm = _checked_affine_and_points(affine, xyz_mm, "xyz_mm")
     world_to_vox = np.linalg.inv(affine[:3, :3])  # (3, 3)
     return (xyz_mm - affine[:3, 3]) @ world_to_vox.T  # (..., 3)
+
+
+def outside_image(affine: np.ndarray, shape: tuple[int, ...], xyz_mm: np.ndarray) -> np.ndarray:
+    """(...,) bool: which positions (..., 3) world mm lie outside the image of `shape` on the grid
+    `affine` (beyond the outer faces of its edge voxels: -0.5 .. n - 0.5 along each axis)."""
+    ijk = world_to_voxel(affine, xyz_mm)                                   # (..., 3)
+    upper = np.asarray(shape, dtype=np.float64)[:3] - HALF_VOXEL           # (3,)
+    return np.any((ijk < -HALF_VOXEL) | (ijk > upper), axis=-1)
 
 
 def _checked_affine_and_points(affine: np.ndarray, points: np.ndarray,

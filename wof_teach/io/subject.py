@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from .coords import world_to_voxel
+from .coords import HALF_VOXEL, outside_image, world_to_voxel
 
 STRUCTURES = ("pericardium", "lv_cavity", "lv_myocardium", "lumen")
 LANDMARKS = ("pericardium_center", "lv_center")
@@ -27,7 +27,6 @@ LANDMARKS_FILE = "landmarks.json"
 CENTERLINES_FILE = "centerlines.json"
 
 GRID_ATOL_MM = 1e-4  # a mask is on the image grid when the affines agree this closely
-HALF_VOXEL = 0.5  # voxel centres sit at integer indices, so the image spans -0.5 .. n - 0.5
 MIN_VOXEL_VOLUME_MM3 = 1e-9  # below this the affine cannot be inverted meaningfully
 
 PathLike = str | os.PathLike
@@ -133,7 +132,6 @@ def _mask_from_values(values: np.ndarray, where: Path) -> np.ndarray:
 
 def _check_landmarks(landmarks: Mapping[str, np.ndarray], affine: np.ndarray,
                      shape: tuple[int, ...], where: Path) -> None:
-    upper_vox = np.asarray(shape, dtype=np.float64) - HALF_VOXEL  # (3,)
     for name, xyz_mm in landmarks.items():
         if name not in LANDMARKS:
             raise _error(where, f"unknown landmark '{name}'; allowed: {list(LANDMARKS)}")
@@ -141,8 +139,8 @@ def _check_landmarks(landmarks: Mapping[str, np.ndarray], affine: np.ndarray,
         if xyz_mm.shape != (3,) or not np.all(np.isfinite(xyz_mm)):
             raise _error(where, f"landmark '{name}' must be 3 finite numbers (mm), got "
                                 f"{_short(xyz_mm.tolist())}")
-        ijk = world_to_voxel(affine, xyz_mm)  # (3,)
-        if np.any(ijk < -HALF_VOXEL) or np.any(ijk > upper_vox):
+        if outside_image(affine, shape, xyz_mm):
+            ijk = world_to_voxel(affine, xyz_mm)  # (3,)
             raise _error(where, f"landmark '{name}' {np.round(xyz_mm, 3).tolist()} mm maps to "
                                 f"voxel {np.round(ijk, 2).tolist()}, outside the image "
                                 f"{tuple(shape)}; is it in LPS while the affine is RAS?")

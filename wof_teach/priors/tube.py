@@ -101,6 +101,31 @@ def _tangents(origins_mm: Tensor) -> Tensor:
     return F.normalize(chord_mm, dim=1)
 
 
+def smooth_tangents(tangents: Tensor, sigma_rings: float) -> Tensor:
+    """(R, 3) unit tangents smoothed along the rings by a Gaussian of `sigma_rings` rings (cut at
+    3 sigma; the end tangents repeated beyond the ends) and normalised again."""
+    half = int(math.ceil(3 * sigma_rings))
+    offsets = torch.arange(-half, half + 1)                                     # (K,)
+    kernel = torch.exp(-0.5 * (offsets.to(tangents.dtype) / sigma_rings) ** 2)  # (K,)
+    index = (torch.arange(tangents.shape[0])[:, None] + offsets).clamp(0, tangents.shape[0] - 1)  # (R, K)
+    return F.normalize((tangents[index] * kernel[:, None]).sum(dim=1), dim=1)   # (R, 3)
+
+
+def _warn_sharp_turns(tangents: Tensor, ring_spacing_mm: float, ray_length_mm: float) -> None:
+    """Warn where the ring planes turn more sharply than rays of length ray_length_mm allow: the
+    radius of curvature between rings i and i + 1 is ring_spacing_mm over their tangents' angle."""
+    turn_rad = torch.atan2(torch.linalg.cross(tangents[:-1], tangents[1:], dim=1).norm(dim=1),
+                           (tangents[:-1] * tangents[1:]).sum(dim=1))          # (R - 1,)
+    radius_mm = ring_spacing_mm / turn_rad                                       # inf where straight
+    sharp = radius_mm < ray_length_mm
+    if sharp.any():
+        i = int(radius_mm.argmin())
+        warnings.warn(f"ring {i} turns with a radius of curvature of {float(radius_mm[i]):.3g} mm "
+                      f"after tangent smoothing, less than ray_length_mm={ray_length_mm} mm "
+                      f"({int(sharp.sum())} such rings): rays of adjacent rings would cross; "
+                      f"smooth the centerline more or shorten the rays", stacklevel=3)
+
+
 def _first_normal(tangent: Tensor) -> Tensor:
     """(3,) a unit vector orthogonal to `tangent`: the world axis least aligned with it, projected.
     For a tangent along +z this is +x, so a straight tube along z is exactly `cylinder`."""
@@ -144,7 +169,7 @@ def rotation_minimizing_frames(origins_mm: Tensor, tangents: Tensor) -> Tensor:
 
 def tube(centerline_mm: Tensor | np.ndarray, level: int, *, radius_mm: float = 1.0,
          ring_spacing_mm: float = 0.5, triangulation: str = "right",
-         ray_length_mm: float = DEFAULT_RAY_LENGTH_MM) -> Mesh:
+         ray_length_mm: float = DEFAULT_RAY_LENGTH_MM, tangent_sigma_mm: float = 0.0) -> Mesh:
     """The cylinder prior bent along a centerline: one ring per ring_spacing_mm of arc length.
 
     The centerline is resampled along its polyline, tangents are central differences of the ring
@@ -162,6 +187,10 @@ def tube(centerline_mm: Tensor | np.ndarray, level: int, *, radius_mm: float = 1
         triangulation: "right" or "equilateral" (see `cylinder`).
         ray_length_mm: length of the rays to be cast from each ring; a radius of curvature below it
             gives a warning naming the point.
+        tangent_sigma_mm: when > 0, the ring tangents are smoothed by a Gaussian of this standard
+            deviation in arc length (mm) and renormalised: the ring planes then turn gradually
+            through a kink of a noisy centerline while the ring origins stay on it; the warning
+            then judges the turn of the smoothed tangents from ring to ring.
 
     Returns:
         Mesh with vertices (R * n, 3) mm, outward faces, `rings` (ring origins, tangents, normals,
@@ -172,10 +201,16 @@ def tube(centerline_mm: Tensor | np.ndarray, level: int, *, radius_mm: float = 1
     check_ring_options(level, radius_mm, ring_spacing_mm, triangulation)
     if not ray_length_mm > 0:
         raise ValueError(f"ray_length_mm must be a positive number of mm, got {ray_length_mm!r}")
+    if not tangent_sigma_mm >= 0:
+        raise ValueError(f"tangent_sigma_mm must be >= 0 mm, got {tangent_sigma_mm!r}")
     points_mm = _check_centerline(centerline_mm, ring_spacing_mm)      # (N, 3) float64
-    _warn_sharp_kinks(points_mm, ray_length_mm)
+    if tangent_sigma_mm == 0:
+        _warn_sharp_kinks(points_mm, ray_length_mm)
     origins_mm, arclength_mm = resample_centerline(points_mm, ring_spacing_mm)  # (R, 3), (R,)
     tangents = _tangents(origins_mm)                                    # (R, 3)
+    if tangent_sigma_mm > 0:
+        tangents = smooth_tangents(tangents, tangent_sigma_mm / ring_spacing_mm)
+        _warn_sharp_turns(tangents, ring_spacing_mm, ray_length_mm)
     normals = rotation_minimizing_frames(origins_mm, tangents)          # (R, 3)
     layout = ring_layout(len(origins_mm), level, triangulation=triangulation, radius_mm=radius_mm,
                          ring_spacing_mm=ring_spacing_mm)

@@ -28,7 +28,8 @@ import torch
 from torch import Tensor
 
 from wof_teach import raycast
-from wof_teach.io.subject import Centerline
+from wof_teach.io.coords import outside_image, world_to_voxel
+from wof_teach.io.subject import Centerline, Subject
 from wof_teach.priors import Mesh, cylinder, tube
 from wof_teach.surfaces import mesh_from_radii, voxelize
 from wof_teach.tasks.base import MaskRays
@@ -39,6 +40,7 @@ RING_SPACING_MM = 0.5           # arc length between rings (paper)
 N_SAMPLES, STEP_MM = 32, 0.2    # samples per ray and their spacing, mm (paper)
 RAY_LENGTH_MM = N_SAMPLES * STEP_MM
 TEMPLATE_RADIUS_MM = RAY_LENGTH_MM   # the prior's ring radius (paper: 6.4 mm)
+TANGENT_SIGMA_MM = 2.0          # the ring planes' smoothing along the vessel (priors.tube), mm
 TARGET_STEP_MM = 0.05           # sampling step of the mask when reading targets (a sixth of 0.3 mm voxels)
 PRIORS = ("tube", "cylinder")
 
@@ -78,7 +80,8 @@ def vessel_rays(centerline: Centerline, prior: str = "tube", *, level: int = LEV
     points = torch.as_tensor(np.asarray(centerline.points_mm, dtype=np.float64))
     try:
         mesh = tube(points, level, radius_mm=TEMPLATE_RADIUS_MM, ring_spacing_mm=ring_spacing_mm,
-                    triangulation=triangulation, ray_length_mm=RAY_LENGTH_MM)
+                    triangulation=triangulation, ray_length_mm=RAY_LENGTH_MM,
+                    tangent_sigma_mm=TANGENT_SIGMA_MM)
     except ValueError as err:
         raise ValueError(f"vessel '{centerline.name}': {err}") from None
     rings = mesh.rings
@@ -90,6 +93,21 @@ def vessel_rays(centerline: Centerline, prior: str = "tube", *, level: int = LEV
                          dtype=mesh.vertices.dtype)
     return VesselRays(centerline.name, mesh, graph, rings.origins_mm[rings.ring].double(),
                       rings.directions.double())
+
+
+def check_centerlines_inside(subject: Subject) -> None:
+    """Raise ValueError naming the subject and the first vessel with a point outside the image
+    (rays from such a point read air: a centerline in the wrong frame, or of another scan)."""
+    shape = subject.image_hu.shape
+    for line in subject.centerlines:
+        outside = outside_image(subject.affine, shape, np.asarray(line.points_mm, dtype=np.float64))  # (N,)
+        if outside.any():
+            k = int(np.argmax(outside))
+            ijk = world_to_voxel(subject.affine, np.asarray(line.points_mm[k], dtype=np.float64))
+            raise ValueError(f"{subject.path or 'subject'}: vessel '{line.name}': {int(outside.sum())} of "
+                             f"{len(outside)} centerline points lie outside the image {tuple(shape)} "
+                             f"(point {k} maps to voxel {np.round(ijk, 1).tolist()}); are the "
+                             f"centerlines in the image's world frame (mm, RAS)?")
 
 
 def lumen_targets_mm(masks: MaskRays, rays: VesselRays, max_mm: float = RAY_LENGTH_MM,
