@@ -331,6 +331,35 @@ def test_inconsistent_orientation_is_an_error():
         compute_gem_geometry(Mesh(mesh.vertices, flipped))
 
 
+def test_a_ring_prior_folded_by_a_noisy_centerline_keeps_its_radial_normals():
+    """One centerline point 0.4 mm off a straight line folds the 6.4 mm rings beside it (faces turn
+    inside out, so the face-averaged normals of two neighbours come out nearly opposite and give no
+    transport); the ring prior's geometry uses each ray's radial direction instead, which the
+    fold does not touch: its normals are the ray directions, its gauges orthonormal tangent
+    frames, and every transport angle across the fold stays small (neighbouring radial planes)."""
+    x = torch.arange(0.0, 10.01, 0.5, dtype=torch.float64)
+    noisy = torch.stack([x, torch.zeros_like(x), torch.zeros_like(x)], 1)
+    noisy[10, 1] = 0.4
+    import warnings
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)           # the tube warns of the sharp bend
+        folded = tube(noisy, 4, radius_mm=6.4, ray_length_mm=6.4)
+    face_normals = folded.vertex_normals
+    src, dst = folded.edge_index
+    assert float((face_normals[src] * face_normals[dst]).sum(1).min()) < -0.9
+    g = compute_gem_geometry(folded)
+    assert_close64(g.normals, folded.rings.directions)
+    assert_close64((g.gauge_x * g.normals).sum(1), torch.zeros(folded.vertices.shape[0], dtype=torch.float64))
+    n_half = g.edge_index.shape[1] // 2                        # transport back undoes it
+    there, back = g.transport_rad[:n_half], g.transport_rad[n_half:]
+    assert_close64(torch.remainder(there + back + math.pi, 2 * math.pi) - math.pi,
+                   torch.zeros(n_half, dtype=torch.float64))
+    # a mesh without ring metadata keeps the face normals
+    plain = Mesh(folded.vertices, folded.faces)
+    with pytest.raises(ValueError, match="nearly opposite"):
+        compute_gem_geometry(plain)
+
+
 # ------------------------------------------------------------------------ kernel basis
 
 

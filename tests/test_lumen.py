@@ -153,3 +153,43 @@ def test_bad_centerlines_name_the_vessel():
         vessel_rays(Centerline("LCx", np.array([[0.0, 0, 0], [0, 0, 0], [0, 0, 5]])))
     with pytest.raises(ValueError, match="vessel 'LCx'.*N >= 2"):
         vessel_rays(Centerline("LCx", np.array([[0.0, 0, 0]])))
+
+
+def _stenosed_radius(s_mm, centre_mm=10.0, length_mm=6.0, severity=0.6, healthy=lambda s: 2.0):
+    """A healthy radius times 1 - severity cos^2 bump over the lesion (severity: diameter
+    reduction at the centre); written here from the definition, not from data_synth."""
+    u = (s_mm - centre_mm) / (length_mm / 2)
+    bump = np.where(np.abs(u) < 1, np.cos(np.pi * u / 2) ** 2, 0.0)
+    return healthy(s_mm) * (1 - severity * bump)
+
+
+def test_stenosis_of_a_profile_is_its_severity():
+    """Per-ray radii of a 60 % lesion on a 2 mm vessel: 60 %; on a vessel tapering from 2.4 to
+    1.6 mm over 20 mm the reference from both sides still gives the severity within 1 point."""
+    from wof_teach.tasks.lumen import diameter_stenosis_pct, ring_radii_mm
+    rays = vessel_rays(straight(A, B))
+    arc = rays.mesh.rings.arclength_mm
+    per_ray = torch.as_tensor(_stenosed_radius(arc.numpy()))[rays.mesh.rings.ring]
+    rings = ring_radii_mm(rays, per_ray)
+    torch.testing.assert_close(rings, torch.as_tensor(_stenosed_radius(arc.numpy())), atol=1e-12, rtol=0)
+    assert diameter_stenosis_pct(rings, arc, 10.0, 6.0) == pytest.approx(60.0, abs=1e-9)
+    taper = _stenosed_radius(arc.numpy(), severity=0.45, healthy=lambda s: 2.4 - 0.04 * s)
+    assert diameter_stenosis_pct(torch.as_tensor(taper), arc, 10.0, 6.0) == pytest.approx(45.0, abs=1.0)
+    assert diameter_stenosis_pct(torch.full_like(arc, 2.0), arc, 10.0, 6.0) == 0.0
+    with pytest.raises(ValueError, match="no reference ring"):
+        diameter_stenosis_pct(rings, arc, 10.0, 40.0)
+
+
+def test_stenosis_read_off_the_reference_mask_is_the_lesion_severity():
+    """A 50 % lesion in a voxel mask (0.3 mm voxels, turned anisotropic grid): the rays' targets
+    read it back within 3 percentage points (the voxels' share of 0.5 mm of a 1 mm radius)."""
+    from wof_teach.tasks.lumen import diameter_stenosis_pct, ring_radii_mm
+    affine, centres, shape = grid()
+    u = (B - A) / np.linalg.norm(B - A)
+    t = (centres - A) @ u
+    d = np.linalg.norm(centres - A - t[:, None] * u, axis=1)
+    mask = ((d <= _stenosed_radius(t, severity=0.5)) & (t >= 0) & (t <= np.linalg.norm(B - A))).reshape(shape)
+    rays = vessel_rays(straight(A, B))
+    radii = lumen_targets_mm(MaskRays.from_masks({LUMEN: mask}, affine), rays)
+    grade = diameter_stenosis_pct(ring_radii_mm(rays, radii), rays.mesh.rings.arclength_mm, 10.0, 6.0)
+    assert grade == pytest.approx(50.0, abs=3.0)

@@ -534,24 +534,30 @@ def test_tangent_smoothing_keeps_a_circle_exact_and_the_origins_in_place():
     torch.testing.assert_close(smooth.rings.tangents[interior], exact[interior], atol=1e-5, rtol=0)
 
 
-def test_tangent_smoothing_lets_a_noisy_centerline_carry_gem_geometry():
+def _inward_faces(mesh) -> int:
+    """Faces whose normal points towards the centerline (against their corners' ray directions)."""
+    v, f = mesh.vertices.double(), mesh.faces
+    normal = torch.linalg.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]], dim=1)
+    radial = mesh.rings.directions.double()[f].sum(dim=1)
+    return int(((normal * radial).sum(dim=1) < 0).sum())
+
+
+def test_tangent_smoothing_unfolds_a_noisy_centerline():
     """A straight centerline sampled every 0.5 mm with one point 0.4 mm off (extraction noise):
     unsmoothed, the ring planes on either side of it tilt by about 20 degrees in opposite
-    directions 1 mm apart, so the 6.4 mm rings cross and the GEM geometry refuses the mesh; with tangents smoothed over 2 mm
-    the planes tilt by under 5 degrees and the geometry builds. The origins stay on the points."""
-    from wof_teach.nn.gem_geometry import gem_geometry as geometry
+    directions 1 mm apart, so the 6.4 mm rings cross and faces turn inside out; with tangents
+    smoothed over 2 mm the planes tilt by under 5 degrees and no face does. The origins stay."""
     x = torch.arange(0.0, 10.01, 0.5, dtype=torch.float64)
     noisy = torch.stack([x, torch.zeros_like(x), torch.zeros_like(x)], 1)
     noisy[10, 1] = 0.4
     with pytest.warns(UserWarning, match="bends with a radius of curvature"):
         folded = tube(noisy, 4, radius_mm=6.4, ray_length_mm=6.4)
-    with pytest.raises(ValueError, match="nearly opposite"):
-        geometry(folded)
+    assert _inward_faces(folded) > 0
     smooth = tube(noisy, 4, radius_mm=6.4, ray_length_mm=6.4, tangent_sigma_mm=2.0)
     assert torch.equal(smooth.rings.origins_mm, folded.rings.origins_mm)
     tilt = torch.rad2deg(torch.arccos(smooth.rings.tangents[:, 0].clamp(-1, 1)))   # from the x axis
     assert float(tilt.max()) < 5.0
-    geometry(smooth)
+    assert _inward_faces(smooth) == 0
 
 
 def test_tangent_smoothing_warns_where_it_is_not_enough():

@@ -47,6 +47,21 @@ def test_one_shot_folds_quick_runs_the_voxel_cnn_beside_a_sphere_model(tmp_path)
     assert "| fatty | voxel-cnn | unseen | pericardium |" in table and "unseen, no harmonic filter" in table
 
 
+def test_lumen_folds_quick_grades_stenoses_and_leaks_beside_the_trivial_tube(tmp_path):
+    out = tmp_path / "lumen.json"
+    run(["tools/lumen_folds.py", "--quick", "--modes", "cl", "--models", "gat:cylinder", "--threads", "1",
+         "--cache", str(tmp_path / "cache"), "--out", str(out)])
+    result = json.loads(out.read_text())
+    assert result["runs"][0]["commit"] and result["settings"]["steps"] == 2
+    fold = result["modes"]["cl"]["gat:cylinder"][0]
+    assert len(fold["vessels"]) == 1 and len(fold["test"]) == 2 == len(fold["trivial"])
+    assert set(fold["test"][0]["lumen"]) == {"dsc", "assd_mm", "hd95_mm"}
+    for grade in fold["stenoses"]:
+        assert 30 <= grade["true_pct"] <= 90 and abs(grade["reference_mask_pct"] - grade["true_pct"]) < 15
+    table = out.with_suffix(".md").read_text()
+    assert "| CL | gat:cylinder | trivial tube |" in table and "stenosis" in table
+
+
 def test_bench_oneshot_prints_both_networks():
     out = run([str(ROOT / "bench" / "bench_oneshot.py"), "--fit-steps", "1", "--repeat", "1", "--level", "2", "--threads", "1"],
               cwd=ROOT / "bench")

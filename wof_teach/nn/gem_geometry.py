@@ -52,7 +52,7 @@ class GemGeometry:
     edge_length: Tensor    # (E,) log-map distance |q - p|, in the vertex unit (mm, or unitless)
     transport_rad: Tensor  # (E,) parallel transport g_{q->p}: angle a in q's gauge -> a + g in p's
     ring_w: Tensor         # (E, n_rings) tent weights of edge_length / (p's mean), see `ring_weights`
-    normals: Tensor        # (V, 3) unit area-weighted vertex normals
+    normals: Tensor        # (V, 3) unit vertex normals (surface_normals)
     gauge_x: Tensor        # (V, 3) unit tangent x-axis of each gauge, towards the reference neighbour
 
     @property
@@ -208,6 +208,16 @@ def ring_weights(r: Tensor, n_rings: int) -> Tensor:
     return (1 - (r[:, None] - centres[None, :]).abs() / spacing).clamp(min=0)  # (E, n_rings)
 
 
+def surface_normals(mesh: Mesh) -> Tensor:
+    """(V, 3) the unit normal of each vertex's tangent plane: for a ring prior (cylinder, tube) its
+    ray's radial direction, the normal of the smooth tube it samples, which stays defined where a
+    sharp bend of the centerline folds the mesh (rings 6.4 mm wide, a few mm apart, cross there
+    and the faces' normals flip); for any other mesh the area-weighted normal of its faces."""
+    if mesh.rings is not None:
+        return mesh.rings.directions.to(mesh.vertices)
+    return mesh.vertex_normals
+
+
 def compute_gem_geometry(mesh: Mesh, *, n_rings: int = DEFAULT_N_RINGS) -> GemGeometry:
     """Gauges, log maps, transport angles and ring weights of every directed edge of a mesh.
 
@@ -223,7 +233,7 @@ def compute_gem_geometry(mesh: Mesh, *, n_rings: int = DEFAULT_N_RINGS) -> GemGe
     Returns:
         GemGeometry in the mesh vertices' dtype.
     """
-    vertices, normals = mesh.vertices, mesh.vertex_normals
+    vertices, normals = mesh.vertices, surface_normals(mesh)
     flat = normals.norm(dim=1) < MIN_NORMAL_NORM
     if flat.any():
         i = int(flat.nonzero()[0])

@@ -154,3 +154,50 @@ def mean_radius_mm(targets_mm: Sequence[Tensor]) -> float:
     if every.numel() == 0:
         raise ValueError("no training rays: name at least one vessel")
     return float(every.mean())
+
+
+# The clinical read-out: percent diameter stenosis from a radius profile (as quantitative coronary
+# angiography reads it): 100 (1 - d_min / d_ref), d_min the narrowest diameter within the lesion,
+# d_ref the reference diameter of the healthy vessel there: the mean of the median diameters over
+# REFERENCE_MM of vessel proximal and distal of the lesion (skipping REFERENCE_GAP_MM next to it),
+# so a tapering vessel's reference is interpolated to the lesion; one side where the other is cut.
+REFERENCE_MM = 5.0
+REFERENCE_GAP_MM = 1.0
+
+
+def ring_radii_mm(rays: VesselRays, radii_mm: Tensor) -> Tensor:
+    """(R,) float64 each ring's equivalent radius, sqrt(mean r^2) over its rays (the radius of
+    the circle with the ring polygon's area, up to the polygon factor), mm, from radii (V,)."""
+    r = torch.as_tensor(radii_mm, dtype=torch.float64)
+    ring = rays.mesh.rings.ring
+    sums = torch.zeros(rays.n_rings, dtype=torch.float64).index_add_(0, ring, r ** 2)
+    counts = torch.bincount(ring, minlength=rays.n_rings).to(torch.float64)
+    return (sums / counts).sqrt()
+
+
+def diameter_stenosis_pct(ring_radii: Tensor, arclength_mm: Tensor, centre_mm: float,
+                          length_mm: float) -> float:
+    """Percent diameter stenosis of the lesion centred at arc length `centre_mm` (mm along the
+    rings) and `length_mm` long: 100 (1 - min radius in the lesion / reference radius).
+
+    Args:
+        ring_radii: (R,) radius of each ring, mm (ring_radii_mm).
+        arclength_mm: (R,) arc length of each ring, mm.
+        centre_mm, length_mm: the lesion, mm along the same arc length.
+
+    Raises:
+        ValueError: the lesion has no ring, or no ring of reference on either side of it.
+    """
+    r = torch.as_tensor(ring_radii, dtype=torch.float64)
+    s = torch.as_tensor(arclength_mm, dtype=torch.float64) - centre_mm                 # (R,)
+    half = length_mm / 2
+    lesion = s.abs() <= half
+    near, far = half + REFERENCE_GAP_MM, half + REFERENCE_GAP_MM + REFERENCE_MM
+    sides = [r[(s < -near) & (s >= -far)], r[(s > near) & (s <= far)]]       # proximal, distal
+    sides = [side for side in sides if side.numel()]
+    if not lesion.any() or not sides:
+        raise ValueError(f"lesion at {centre_mm:.1f} mm ({length_mm:.1f} mm long): "
+                         f"{'no ring inside it' if not lesion.any() else 'no reference ring beside it'} "
+                         f"(rings cover {float(arclength_mm[0]):.1f}-{float(arclength_mm[-1]):.1f} mm)")
+    reference = torch.stack([side.median() for side in sides]).mean()      # interpolated across a taper
+    return float(100.0 * (1.0 - r[lesion].min() / reference))

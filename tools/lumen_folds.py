@@ -1,0 +1,264 @@
+"""Lumen fold tables: train on one centerline (CL) or one patient (Pat), test on unseen patches.
+
+Issue 13's measure (paper Table 4). For each training mode and each fold, one data_synth coronary
+patch (a different one per fold) is fitted with `train_lumen.fit_lumen` (the paper's schedule
+unless told otherwise): on the vessel the patch follows ("cl", the paper's CL) or on every vessel
+in it ("pat"). Every test patch (never trained on, shared by the folds) is predicted from its
+centerlines and scored against its reference lumen mask: DSC, ASSD and HD95 (mm). Beside every
+figure the trivial predictor of the same training data: a tube of the training lumen's mean
+radius around every test centerline; and the fit on its own training patch. Per test patch also:
+
+- stenosis grading: every stenosis of the phantom (truth/phantom.json) whose lesion and reference
+  rings lie inside the patch, graded (tasks.lumen.diameter_stenosis_pct) from the predicted radii
+  and, as a check of the read-out itself, from the reference mask's radii, beside the true severity;
+- the leak into blood pools: the share of the predicted lumen's voxels inside a ventricle or an
+  atrium (exact phantom shapes) and outside the reference lumen, for patches whose lumen comes
+  within 1 mm of one, beside the trivial tube's;
+- self-intersecting face pairs of every vessel's mesh (exact, libigl).
+
+Rerun it:
+
+    .venv/bin/python tools/lumen_folds.py --modes pat cl
+    .venv/bin/python tools/lumen_folds.py --models gat:tube gem-cnn:tube gem-unet:cylinder --folds 3
+    .venv/bin/python tools/lumen_folds.py --quick      # CI: a few steps on two small patches
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import tempfile
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from data_synth.cohort import load_truth, subject_seeds, write_subject
+from one_shot_folds import RESULTS, git_commit, summary
+from wof_teach import io, metrics
+from wof_teach.evaluate import score_masks
+from wof_teach.pipeline import LUMEN_DEFAULT_GRAPH
+from wof_teach.tasks.lumen import (LUMEN, diameter_stenosis_pct, lumen_targets_mm, mean_radius_mm,
+                                   ring_radii_mm, trivial_lumen_mask, vessel_rays)
+from wof_teach.tasks.base import MaskRays
+from wof_teach.train_lumen import LumenFitConfig, build_lumen_model, fit_lumen, predict_lumen, training_vessels
+
+TRAIN_COHORT_SEED = 13          # issue 13: subject_seeds(13, folds) are the training patches
+TEST_COHORT_SEED = 1313         # the unseen test patches
+MODES = ("pat", "cl")
+POOL_NEAR_MM = 1.0              # a patch whose lumen comes this close to a chamber tests the leak
+POOLS = ("lv_cavity", "rv_cavity", "la_blood", "ra_blood")   # data_synth Heart blood shapes
+QUICK = dict(folds=1, n_test=2, steps=2, batch_size=2)
+
+
+def patch_folders(cache: Path, cohort_seed: int, n: int) -> list[Path]:
+    """n data_synth coronary patches as subject folders under `cache` (made once, then reused)."""
+    folders = []
+    for s in subject_seeds(cohort_seed, n):
+        folder = cache / f"coronary_{s}"
+        if not folder.exists():
+            write_subject(folder, "coronary", s)
+        folders.append(folder)
+    return folders
+
+
+def followed_vessel(folder: Path) -> str:
+    """The vessel a patch was cut along (the CL mode's one training centerline)."""
+    return load_truth(folder)[1].vessel
+
+
+def pools_of(folder: Path):
+    """The phantom behind a patch and the implicit shapes of its chambers' blood (world mm)."""
+    phantom, _ = load_truth(folder)
+    heart = phantom.build_heart()
+    return phantom, [getattr(heart, name) for name in POOLS]
+
+
+def pool_gap_mm(subject: io.Subject, pools) -> float:
+    """The smallest distance from the lumen surface (centerline radii) to a chamber's blood, mm."""
+    gaps = [np.min([p.sdf(np.asarray(c.points_mm)) for p in pools], axis=0)
+            - (0.0 if c.radii_mm is None else np.asarray(c.radii_mm))
+            for c in subject.centerlines]
+    return float(np.min(np.concatenate(gaps)))
+
+
+def leak_share(mask: np.ndarray, reference: np.ndarray, affine: np.ndarray, pools) -> float:
+    """The share of `mask`'s voxels whose centres lie in a chamber's blood outside the reference
+    lumen (where a phantom vessel brushes a chamber, the reference lumen wins those voxels)."""
+    ijk = np.argwhere(mask & ~reference)
+    if not mask.any():
+        return 0.0
+    centres = io.voxel_to_world(affine, ijk.astype(np.float64))
+    inside = np.min([p.sdf(centres) for p in pools], axis=0) < 0 if len(ijk) else np.zeros(0, bool)
+    return float(inside.sum() / mask.sum())
+
+
+def stenosis_grades(folder: Path, subject: io.Subject, predicted_radii: dict[str, torch.Tensor],
+                    prior: str) -> list[dict]:
+    """Each phantom stenosis inside the patch: its true severity and the grades read off the
+    predicted radii and off the reference mask's radii (percent diameter reduction)."""
+    phantom, _ = load_truth(folder)
+    masks = MaskRays.from_masks({LUMEN: subject.masks[LUMEN]}, subject.affine)
+    out = []
+    for stenosis in phantom.stenoses:
+        line = next((c for c in subject.centerlines if c.name == stenosis.vessel), None)
+        if line is None:
+            continue
+        vessel = phantom.vessel(stenosis.vessel)
+        centre_mm = vessel.points_mm[int(np.argmin(np.abs(vessel.arc_mm - stenosis.center_mm)))]
+        rays = vessel_rays(line, prior)
+        rings = rays.mesh.rings
+        at = int(torch.argmin((rings.origins_mm.double() - torch.as_tensor(centre_mm)).norm(dim=1)))
+        if float((rings.origins_mm[at].double() - torch.as_tensor(centre_mm)).norm()) > 1.0:
+            continue                                           # the lesion is outside the patch
+        arc = rings.arclength_mm.double()
+        try:
+            reference = diameter_stenosis_pct(ring_radii_mm(rays, lumen_targets_mm(masks, rays)), arc,
+                                              float(arc[at]), stenosis.length_mm)
+            predicted = diameter_stenosis_pct(ring_radii_mm(rays, predicted_radii[line.name]), arc,
+                                              float(arc[at]), stenosis.length_mm)
+        except ValueError:                                     # no reference rings inside the patch
+            continue
+        out.append({"vessel": line.name, "true_pct": 100 * stenosis.severity, "predicted_pct": predicted,
+                    "reference_mask_pct": reference, "calcified": stenosis.calcified})
+    return out
+
+
+def scores(mask: np.ndarray, subject: io.Subject) -> dict[str, dict[str, float]]:
+    v = score_masks({LUMEN: mask}, {LUMEN: subject.masks[LUMEN]}, subject.affine)[LUMEN]
+    return {LUMEN: {"dsc": v["dice"], "assd_mm": v["assd_mm"], "hd95_mm": v["hd95_mm"]}}
+
+
+def run_fold(model: str, mode: str, train_dir: Path, test_dirs: list[Path], args, seed: int) -> dict:
+    graph, prior = model.split(":")
+    train_subject = io.load_subject(train_dir)
+    names = None if mode == "pat" else [followed_vessel(train_dir)]
+    vessels = training_vessels(train_subject, names)
+    config = LumenFitConfig(prior=prior, seed=seed, **{k: getattr(args, k) for k in ("steps", "batch_size")
+                                                      if getattr(args, k) is not None})
+    torch.manual_seed(seed)
+    net = build_lumen_model(graph)
+    log = fit_lumen(net, vessels, config)
+    chosen = [c for c in train_subject.centerlines if names is None or c.name in names]
+    train_radius = mean_radius_mm([lumen_targets_mm(vessels[0].masks, vessel_rays(c, prior)) for c in chosen])
+    own = scores(predict_lumen(net, train_subject, prior).mask, train_subject)
+    tests, trivial, grades, leaks, checks, seconds = [], [], [], [], [], []
+    for d in test_dirs:
+        subject = io.load_subject(d)
+        t0 = time.perf_counter()
+        prediction = predict_lumen(net, subject, prior)
+        seconds.append(time.perf_counter() - t0)
+        tests.append(scores(prediction.mask, subject))
+        rays = [vessel_rays(c, prior) for c in subject.centerlines]
+        trivial_mask = trivial_lumen_mask(train_radius, rays, subject.affine, subject.image_hu.shape)
+        trivial.append(scores(trivial_mask, subject))
+        grades.extend({"subject": d.name, **g} for g in stenosis_grades(d, subject, prediction.radii_mm, prior))
+        _, pools = pools_of(d)
+        gap = pool_gap_mm(subject, pools)
+        if gap < POOL_NEAR_MM:
+            leaks.append({"subject": d.name, "gap_mm": gap,
+                          "leak": leak_share(prediction.mask, subject.masks[LUMEN], subject.affine, pools),
+                          "trivial_leak": leak_share(trivial_mask, subject.masks[LUMEN], subject.affine, pools)})
+        checks.append({name: int(len(metrics.self_intersections(mesh).pairs))
+                       for name, mesh in prediction.surfaces.items()})
+    return {"train": train_dir.name, "mode": mode, "model": model, "seed": seed,
+            "vessels": [v.name for v in vessels], "train_radius_mm": train_radius,
+            "fit_seconds": log.seconds, "predict_seconds_per_subject": float(np.median(seconds)),
+            "final_loss_mm2": float(np.mean(log.losses[-10:])), "own_scan": own, "test": tests,
+            "trivial": trivial, "stenoses": grades, "leaks": leaks, "self_intersections": checks,
+            "test_subjects": [d.name for d in test_dirs]}
+
+
+def stenosis_line(folds: list[dict]) -> str:
+    grades = [g for f in folds for g in f["stenoses"]]
+    if not grades:
+        return "no stenosis inside the test patches"
+    err = np.array([abs(g["predicted_pct"] - g["true_pct"]) for g in grades])
+    ref = np.array([abs(g["reference_mask_pct"] - g["true_pct"]) for g in grades])
+    return (f"{len(grades)} stenosis gradings: predicted within 10 points of the truth {np.mean(err <= 10):.0%} "
+            f"(median error {np.median(err):.1f}); the reference mask's radii {np.mean(ref <= 10):.0%} "
+            f"(median {np.median(ref):.1f})")
+
+
+def leak_line(folds: list[dict]) -> str:
+    leaks = [x for f in folds for x in f["leaks"]]
+    if not leaks:
+        return f"no test patch with a chamber within {POOL_NEAR_MM} mm of the lumen"
+    return (f"{len(leaks)} predictions near a chamber: leak {np.mean([x['leak'] for x in leaks]):.1%} mean, "
+            f"{np.max([x['leak'] for x in leaks]):.1%} max (trivial tube "
+            f"{np.mean([x['trivial_leak'] for x in leaks]):.1%})")
+
+
+def markdown(result: dict) -> str:
+    lines = [f"# One-shot lumen: one training patch per fold, {result['settings']['n_test']} unseen patches", "",
+             *[f"run {i}: commit `{r['commit']}`, {r['date']}, {r['machine']}; rows {', '.join(r['rows'])}; "
+               f"settings `{json.dumps(r['settings'])}`" for i, r in enumerate(result["runs"])], "",
+             "| training | model:prior | rows | DSC | ASSD mm | HD95 mm | folds |", "|---|---|---|---|---|---|---|"]
+    notes = []
+    for mode, by_model in result["modes"].items():
+        for model, folds in by_model.items():
+            for key, label in (("test", "unseen"), ("trivial", "trivial tube"), ("own_scan", "own training patch")):
+                ms = summary(folds, key)[LUMEN]
+                lines.append(f"| {mode.upper() if mode == 'cl' else 'Pat'} | {model} | {label} | "
+                             f"{ms['dsc'][0]:.3f} ({ms['dsc'][1]:.3f}) | {ms['assd_mm'][0]:.2f} ({ms['assd_mm'][1]:.2f}) | "
+                             f"{ms['hd95_mm'][0]:.2f} ({ms['hd95_mm'][1]:.2f}) | {len(folds)} |")
+            pairs = sum(sum(c.values()) for f in folds for c in f["self_intersections"])
+            notes.append(f"- {mode} {model}: {stenosis_line(folds)}; {leak_line(folds)}; self-intersecting "
+                         f"face pairs over every test mesh {pairs}; fit {np.mean([f['fit_seconds'] for f in folds]) / 60:.1f} "
+                         f"min per fold, predict {np.median([f['predict_seconds_per_subject'] for f in folds]):.2f} s per patch")
+    return "\n".join(lines + ["", "mean (standard deviation over folds) of each fold's mean over its test patches", "",
+                              *notes]) + "\n"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--modes", nargs="+", default=list(MODES), choices=MODES,
+                        help="pat: every vessel of the training patch; cl: the one it follows")
+    parser.add_argument("--models", nargs="+", default=[f"{LUMEN_DEFAULT_GRAPH}:tube"],
+                        help="graph:prior, e.g. gem-unet:tube (default), gat:tube, gem-unet:cylinder")
+    parser.add_argument("--folds", type=int, default=5)
+    parser.add_argument("--n-test", type=int, default=10)
+    parser.add_argument("--steps", type=int, help="optimiser steps (default: the paper's 280)")
+    parser.add_argument("--batch-size", type=int, help="views per step (default 10)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--cache", type=Path, default=Path(tempfile.gettempdir()) / "wof_fold_phantoms")
+    parser.add_argument("--out", type=Path, help="JSON to write (default results/one_shot_lumen.json)")
+    parser.add_argument("--merge", action="store_true",
+                        help="add this run's modes x models to the existing JSON (each run keeps its commit)")
+    parser.add_argument("--quick", action="store_true", help="a tiny run that only checks the script works")
+    args = parser.parse_args()
+    if args.quick:
+        for k, v in QUICK.items():
+            setattr(args, k, v)
+    torch.set_num_threads(args.threads)
+    warnings.filterwarnings("ignore", message=".*radius of curvature.*")   # sharp phantom bends: counted, not printed
+    out = args.out or (RESULTS / f"one_shot_lumen{'_quick' if args.quick else ''}.json")
+    run = {"commit": git_commit(), "date": time.strftime("%Y-%m-%d %H:%M"),
+           "machine": f"{platform.machine()}, {torch.get_num_threads()} torch threads",
+           "settings": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()},
+           "rows": [f"{mode} {model}" for mode in args.modes for model in args.models]}
+    result = json.loads(out.read_text()) if args.merge and out.exists() else {"runs": [], "modes": {}}
+    result["runs"].append(run)
+    result["settings"] = run["settings"]
+    train_dirs = patch_folders(args.cache, TRAIN_COHORT_SEED, args.folds)
+    test_dirs = patch_folders(args.cache, TEST_COHORT_SEED, args.n_test)
+    for mode in args.modes:
+        for model in args.models:
+            folds = []
+            for i, train_dir in enumerate(train_dirs):
+                folds.append({**run_fold(model, mode, train_dir, test_dirs, args, args.seed + i),
+                              "commit": run["commit"]})
+                result["modes"].setdefault(mode, {})[model] = folds
+                out.parent.mkdir(parents=True, exist_ok=True)
+                out.write_text(json.dumps(result, indent=1) + "\n")           # after every fold
+                print(f"{mode} {model} fold {i}: " + json.dumps(summary([folds[-1]], "test")), flush=True)
+    out.with_suffix(".md").write_text(markdown(result))
+    print(markdown(result))
+
+
+if __name__ == "__main__":
+    main()
