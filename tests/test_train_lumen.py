@@ -136,3 +136,17 @@ def test_bad_input_names_the_problem(straight_2mm):
     shorter = short._replace(ring_origins_mm=training_vessels(straight_2mm)[0].ring_origins_mm[:20])
     view = draw_lumen_view(shorter, LumenFitConfig(), torch.Generator().manual_seed(0), {})
     assert view.rays_hu.shape == (17 * 48, 32)
+
+
+def test_a_vessel_shorter_than_a_view_is_left_out_of_pat_and_refused_by_name(straight_2mm):
+    """A 3 mm branch stub (what an image edge leaves of a side branch) cannot fill a 4 mm view:
+    training on every vessel leaves it out with a warning naming it; naming it is an error."""
+    stub = Centerline("D1", np.stack([np.linspace(0, 2, 20), np.zeros(20), np.linspace(4, 6.2, 20)], 1))
+    subject = replace(straight_2mm, centerlines=(*straight_2mm.centerlines, stub))
+    with pytest.warns(UserWarning, match=r"vessels \['D1'\] are shorter than 4 mm"):
+        assert [v.name for v in training_vessels(subject)] == ["LAD"]
+    with pytest.raises(ValueError, match="vessel 'D1' is 2.5 mm long"):
+        training_vessels(subject, ["D1"])
+    with pytest.raises(ValueError, match="no vessel is 4 mm long"):
+        with pytest.warns(UserWarning):
+            training_vessels(replace(subject, centerlines=(stub,)))

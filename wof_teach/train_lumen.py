@@ -43,6 +43,7 @@ from wof_teach.tasks.lumen import (LEVEL, LUMEN, N_SAMPLES, PRIORS, RAY_LENGTH_M
                                    lumen_targets_mm, vessel_rays)
 
 COARSE_RING_STEP = 8     # GEM-UNet at level 4 pools to levels 2 and 1: every 4th, then 8th ring
+MIN_VIEW_RINGS = COARSE_RING_STEP + 1   # the shortest crop: 4 mm of vessel
 
 
 @dataclass(frozen=True)
@@ -107,7 +108,9 @@ class TrainingVessel(NamedTuple):
 
 def training_vessels(subject: io.Subject, names: Sequence[str] | None = None) -> list[TrainingVessel]:
     """The vessels of `subject` to train on: all of them (the paper's "Pat") or those in `names`
-    (one name: "CL"). Raises ValueError naming the subject and what is missing."""
+    (one name: "CL"). Of all of them, those shorter than a view (MIN_VIEW_RINGS rings, 4 mm: a
+    branch cut by the image's edge) are left out with a warning; a named one is an error. Raises
+    ValueError naming the subject and what is missing."""
     where = subject.path or "subject"
     if LUMEN not in subject.masks:
         raise ValueError(f"{where}: no masks/{LUMEN}.nii.gz to train the lumen on")
@@ -120,8 +123,25 @@ def training_vessels(subject: io.Subject, names: Sequence[str] | None = None) ->
         raise ValueError(f"{where}: no vessel named {missing} (has {[c.name for c in subject.centerlines]})")
     caster = raycast.image_caster(subject.image_hu, subject.affine)
     masks = MaskRays.from_masks({LUMEN: subject.masks[LUMEN]}, subject.affine)
-    return [TrainingVessel(c.name, vessel_rays(c).mesh.rings.origins_mm.double(), caster, masks)
-            for c in chosen]
+    vessels = [TrainingVessel(c.name, vessel_rays(c).mesh.rings.origins_mm.double(), caster, masks)
+               for c in chosen]
+    short = [v for v in vessels if v.ring_origins_mm.shape[0] < MIN_VIEW_RINGS]
+    if short and names is not None:        # asked for by name: say so rather than drop it
+        raise ValueError(f"{where}: vessel '{short[0].name}' is {_length_mm(short[0]):.1f} mm long; a "
+                         f"training view needs {(MIN_VIEW_RINGS - 1) * RING_SPACING_MM:g} mm of it")
+    if short:
+        warnings.warn(f"{where}: vessels {[v.name for v in short]} are shorter than "
+                      f"{(MIN_VIEW_RINGS - 1) * RING_SPACING_MM:g} mm, a training view; left out",
+                      stacklevel=2)
+    kept = [v for v in vessels if v not in short]
+    if not kept:
+        raise ValueError(f"{where}: no vessel is {(MIN_VIEW_RINGS - 1) * RING_SPACING_MM:g} mm long, "
+                         f"the least a training view takes")
+    return kept
+
+
+def _length_mm(vessel: TrainingVessel) -> float:
+    return (vessel.ring_origins_mm.shape[0] - 1) * RING_SPACING_MM
 
 
 class LumenView(NamedTuple):
@@ -138,7 +158,7 @@ def draw_lumen_view(vessel: TrainingVessel, config: LumenFitConfig, generator: t
     n = vessel.ring_origins_mm.shape[0]
     # a vessel shorter than a crop is used whole, down to the last ring the coarse levels keep
     length = min(config.crop_rings, 1 + COARSE_RING_STEP * ((n - 1) // COARSE_RING_STEP))
-    if length < COARSE_RING_STEP + 1:
+    if length < MIN_VIEW_RINGS:
         raise ValueError(f"vessel '{vessel.name}' has {n} rings ({(n - 1) * RING_SPACING_MM:.1f} mm): "
                          f"a view needs at least {COARSE_RING_STEP + 1}; leave it out of training")
     start = int(torch.randint(0, n - length + 1, (1,), generator=generator))
