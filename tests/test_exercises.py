@@ -312,6 +312,62 @@ def test_last_exit_checker_accepts_the_reference_and_names_each_mistake():
     assert missing_return.n_passed == 0 and "returned None" in missing_return.hint
 
 
+def _library_first_exit(values, step):
+    """raycast.exit_radii(which="first") on the samples laid out along x, one ray from voxel 0."""
+    import torch
+
+    from wof_teach import raycast
+
+    volume = torch.as_tensor(np.asarray(values, dtype=np.float32))[:, None, None]
+    caster = raycast.RayCaster(volume, torch.diag(torch.tensor([step, 1.0, 1.0, 1.0], dtype=torch.float64)), fill=0.0)
+    origin, direction = torch.zeros(1, 3, dtype=torch.float64), torch.tensor([[1.0, 0.0, 0.0]], dtype=torch.float64)
+    return float(raycast.exit_radii(caster, origin, direction, (len(values) - 1) * step, step, which="first")[0])
+
+
+def test_first_exit_checker_accepts_the_library_and_names_the_last_exit():
+    assert exercises.check_first_exit(_library_first_exit)
+    last = exercises.check_first_exit(_library_last_exit)
+    assert not last and "keep the first fall, not the last" in last.hint
+    no_interpolation = exercises.check_first_exit(
+        lambda v, s: 0.0 if not (np.asarray(v) >= 0.5).any() else
+        (len(v) - 1) * s if (np.asarray(v) >= 0.5).all() else (np.argmin(np.asarray(v) >= 0.5) - 1) * s)
+    assert not no_interpolation and "last sample inside" in no_interpolation.hint
+    length = exercises.check_first_exit(lambda v, s: len(v) * s if np.asarray(v)[-1] >= 0.5 and np.asarray(v).min() >= 0.5
+                                        else _library_first_exit(v, s))
+    assert not length and "not S x step" in length.hint
+
+
+def test_diameter_stenosis_checker_names_each_mistake():
+    import torch
+
+    from wof_teach.tasks.lumen import diameter_stenosis_pct
+
+    def library(r, a, c, w):
+        return diameter_stenosis_pct(torch.as_tensor(r), torch.as_tensor(a), c, w)
+
+    assert exercises.check_diameter_stenosis(library)
+    fraction = exercises.check_diameter_stenosis(lambda r, a, c, w: library(r, a, c, w) / 100)
+    assert not fraction and "in percent" in fraction.hint
+    area = exercises.check_diameter_stenosis(lambda r, a, c, w: 100 * (1 - (1 - library(r, a, c, w) / 100) ** 2))
+    assert not area and "area stenosis" in area.hint
+
+    def means(r, a, c, w):
+        s, h = np.asarray(a) - c, w / 2
+        sides = [np.asarray(r)[(s < -h - 1) & (s >= -h - 6)], np.asarray(r)[(s > h + 1) & (s <= h + 6)]]
+        return 100 * (1 - np.asarray(r)[np.abs(s) <= h].min() / np.mean([x.mean() for x in sides if len(x)]))
+
+    mean_sides = exercises.check_diameter_stenosis(means)
+    assert not mean_sides and "side's median" in mean_sides.hint
+
+    def lesion_anywhere(r, a, c, w):
+        s, h = np.asarray(a) - c, w / 2
+        sides = [np.asarray(r)[(s < -h - 1) & (s >= -h - 6)], np.asarray(r)[(s > h + 1) & (s <= h + 6)]]
+        return 100 * (1 - np.min(r) / np.mean([np.median(x) for x in sides if len(x)]))
+
+    anywhere = exercises.check_diameter_stenosis(lesion_anywhere)
+    assert not anywhere and "other lesion's grade" in anywhere.hint
+
+
 def test_equivalent_radius_checker_names_each_mistake():
     from wof_teach.baselines import equivalent_radius_mm
 

@@ -68,6 +68,12 @@ def test_bench_oneshot_prints_both_networks():
     assert "gat+conv+boundary |" in out and "gat+conv |" in out and "goal 2" in out   # default, GAT
 
 
+def test_bench_lumen_prints_both_networks():
+    out = run([str(ROOT / "bench" / "bench_lumen.py"), "--fit-steps", "1", "--repeat", "1", "--threads", "1"],
+              cwd=ROOT / "bench")
+    assert "  gem-unet |" in out and "       gat |" in out and "4 vessels" in out and "goal 2" in out
+
+
 def test_make_fit_checkpoints_quick_stores_its_unseen_scores_and_commit(tmp_path):
     from wof_teach import checkpoint
 

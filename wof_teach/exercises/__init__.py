@@ -13,6 +13,7 @@ from .intro import _ray_sphere_radius, check_ray_ellipsoid_radius, check_ray_sph
 from .measuring import check_dice, check_triangle_quality
 from .message_passing import check_attention_aggregation, check_mean_aggregation
 from .multiresolution import check_pool_mean, check_unpool_vectors
+from .one_shot_lumen import check_diameter_stenosis, check_first_exit
 from .one_shot_lv_myo import check_balanced_myo_loss, check_nested_radii
 from .one_shot_pericardium import check_boundary_position, check_equivalent_radius, check_last_exit
 from .priors import check_cylinder_rings, check_subdivide
@@ -24,8 +25,8 @@ from .your_own_data import check_labels_to_masks, check_voxel_to_ras
 
 __all__ = [
     "ATOL_MM", "RTOL", "Case", "CheckResult", "check_attention_aggregation",
-    "check_balanced_myo_loss", "check_boundary_position", "check_cylinder_rings", "check_dice",
-    "check_equivalent_radius",
+    "check_balanced_myo_loss", "check_boundary_position", "check_cylinder_rings", "check_diameter_stenosis",
+    "check_dice", "check_equivalent_radius", "check_first_exit",
     "check_last_exit", "check_masked_mse", "check_mean_aggregation", "check_nearest_visible",
     "check_nested_radii", "check_output_length", "check_paint_layer", "check_pool_mean",
     "check_ray_ellipsoid_radius", "check_ray_points", "check_ray_sphere_radius",

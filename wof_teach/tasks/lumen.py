@@ -199,5 +199,6 @@ def diameter_stenosis_pct(ring_radii: Tensor, arclength_mm: Tensor, centre_mm: f
         raise ValueError(f"lesion at {centre_mm:.1f} mm ({length_mm:.1f} mm long): "
                          f"{'no ring inside it' if not lesion.any() else 'no reference ring beside it'} "
                          f"(rings cover {float(arclength_mm[0]):.1f}-{float(arclength_mm[-1]):.1f} mm)")
-    reference = torch.stack([side.median() for side in sides]).mean()      # interpolated across a taper
+    # quantile 0.5 is numpy's median (the mean of the two middle values; torch.median takes the lower)
+    reference = torch.stack([side.quantile(0.5) for side in sides]).mean()  # interpolated across a taper
     return float(100.0 * (1.0 - r[lesion].min() / reference))
