@@ -74,6 +74,19 @@ def test_bench_lumen_prints_both_networks():
     assert "  gem-unet |" in out and "       gat |" in out and "4 vessels" in out and "goal 2" in out
 
 
+def test_make_lumen_checkpoint_quick_stores_its_unseen_scores_and_commit(tmp_path):
+    from wof_teach import pipeline
+
+    out = tmp_path / "lumen.pt"
+    run(["tools/make_lumen_checkpoint.py", "--quick", "--threads", "1", "--cache", str(tmp_path / "cache"),
+         "--out", str(out)])
+    fitted = pipeline.load_fitted(out)
+    assert isinstance(fitted, pipeline.LumenFitted) and fitted.config.steps == 2
+    made = fitted.record["provenance"]
+    assert made["script"] == "tools/make_lumen_checkpoint.py" and made["commit"] and made["train_radius_mm"] > 0
+    assert set(made["unseen"][0]["trivial"]) == {"dsc", "assd_mm", "hd95_mm"}
+
+
 def test_make_fit_checkpoints_quick_stores_its_unseen_scores_and_commit(tmp_path):
     from wof_teach import checkpoint
 
