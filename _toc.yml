@@ -21,6 +21,7 @@ parts:
       - file: book/09_measuring
       - file: book/10_one_shot_pericardium
       - file: book/11_one_shot_lv_myo
+      - file: book/13_one_shot_lumen
       - file: book/12_your_own_data
   - caption: Reference
     chapters:

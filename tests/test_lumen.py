@@ -193,3 +193,17 @@ def test_stenosis_read_off_the_reference_mask_is_the_lesion_severity():
     radii = lumen_targets_mm(MaskRays.from_masks({LUMEN: mask}, affine), rays)
     grade = diameter_stenosis_pct(ring_radii_mm(rays, radii), rays.mesh.rings.arclength_mm, 10.0, 6.0)
     assert grade == pytest.approx(50.0, abs=3.0)
+
+
+def test_a_lesion_is_graded_at_its_nearest_ring_or_not_at_all():
+    from wof_teach.tasks.lumen import Lesion, diameter_stenosis_pct, lesion_grade, ring_radii_mm
+    rays = vessel_rays(straight(A, B))
+    arc = rays.mesh.rings.arclength_mm
+    per_ray = torch.as_tensor(_stenosed_radius(arc.numpy()))[rays.mesh.rings.ring]
+    u = (B - A) / np.linalg.norm(B - A)
+    on = Lesion("LAD", A + 10.0 * u + np.array([0.3, 0.0, 0.0]), 6.0)       # 0.3 mm off the axis
+    assert lesion_grade(rays, per_ray, on) == pytest.approx(60.0, abs=1e-9)
+    assert lesion_grade(rays, per_ray, on) == diameter_stenosis_pct(ring_radii_mm(rays, per_ray), arc, 10.0, 6.0)
+    assert lesion_grade(rays, per_ray, Lesion("LAD", A + 10.0 * u + np.array([2.0, 0, 0]), 6.0)) is None
+    assert lesion_grade(rays, per_ray, Lesion("LAD", A + 18.0 * u, 6.0)) is not None     # one side left
+    assert lesion_grade(rays, per_ray, Lesion("LAD", A + 10.0 * u, 30.0)) is None        # no reference

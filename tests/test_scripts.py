@@ -55,7 +55,9 @@ def test_lumen_folds_quick_grades_stenoses_and_leaks_beside_the_trivial_tube(tmp
     assert result["runs"][0]["commit"] and result["settings"]["steps"] == 2
     fold = result["modes"]["cl"]["gat:cylinder"][0]
     assert len(fold["vessels"]) == 1 and len(fold["test"]) == 2 == len(fold["trivial"])
+    assert set(fold["test"][0]) == {"lumen", "lumen_in_reach"}
     assert set(fold["test"][0]["lumen"]) == {"dsc", "assd_mm", "hd95_mm"}
+    assert fold["test"][0]["lumen_in_reach"]["hd95_mm"] <= fold["test"][0]["lumen"]["hd95_mm"] + 1e-9
     for grade in fold["stenoses"]:
         assert 30 <= grade["true_pct"] <= 90 and abs(grade["reference_mask_pct"] - grade["true_pct"]) < 15
     table = out.with_suffix(".md").read_text()
@@ -84,7 +86,7 @@ def test_make_lumen_checkpoint_quick_stores_its_unseen_scores_and_commit(tmp_pat
     assert isinstance(fitted, pipeline.LumenFitted) and fitted.config.steps == 2
     made = fitted.record["provenance"]
     assert made["script"] == "tools/make_lumen_checkpoint.py" and made["commit"] and made["train_radius_mm"] > 0
-    assert set(made["unseen"][0]["trivial"]) == {"dsc", "assd_mm", "hd95_mm"}
+    assert set(made["unseen"][0]["trivial"]["lumen_in_reach"]) == {"dsc", "assd_mm", "hd95_mm"}
 
 
 def test_make_fit_checkpoints_quick_stores_its_unseen_scores_and_commit(tmp_path):

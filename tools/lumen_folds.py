@@ -31,6 +31,7 @@ import platform
 import tempfile
 import time
 import warnings
+from itertools import product
 from pathlib import Path
 
 import numpy as np
@@ -41,8 +42,8 @@ from one_shot_folds import RESULTS, git_commit, summary
 from wof_teach import io, metrics
 from wof_teach.evaluate import score_masks
 from wof_teach.pipeline import LUMEN_DEFAULT_GRAPH
-from wof_teach.tasks.lumen import (LUMEN, diameter_stenosis_pct, lumen_targets_mm, mean_radius_mm,
-                                   ring_radii_mm, trivial_lumen_mask, vessel_rays)
+from wof_teach.tasks.lumen import (LUMEN, RAY_LENGTH_MM, Lesion, lesion_grade, lumen_targets_mm,
+                                   mean_radius_mm, trivial_lumen_mask, vessel_rays)
 from wof_teach.tasks.base import MaskRays
 from wof_teach.train_lumen import LumenFitConfig, build_lumen_model, fit_lumen, predict_lumen, training_vessels
 
@@ -52,6 +53,7 @@ MODES = ("pat", "cl")
 POOL_NEAR_MM = 1.0              # a patch whose lumen comes this close to a chamber tests the leak
 POOLS = ("lv_cavity", "rv_cavity", "la_blood", "ra_blood")   # data_synth Heart blood shapes
 QUICK = dict(folds=1, n_test=2, steps=2, batch_size=2)
+IN_REACH = "lumen_in_reach"     # the reference within RAY_LENGTH_MM of a centerline (see scores)
 
 
 def patch_folders(cache: Path, cohort_seed: int, n: int) -> list[Path]:
@@ -96,40 +98,52 @@ def leak_share(mask: np.ndarray, reference: np.ndarray, affine: np.ndarray, pool
     return float(inside.sum() / mask.sum())
 
 
+def phantom_lesions(folder: Path) -> list[tuple[Lesion, float, bool]]:
+    """Every stenosis of the phantom behind a patch: (the lesion, its true percent diameter
+    reduction, calcified or not)."""
+    phantom, _ = load_truth(folder)
+    out = []
+    for st in phantom.stenoses:
+        vessel = phantom.vessel(st.vessel)
+        centre = vessel.points_mm[int(np.argmin(np.abs(vessel.arc_mm - st.center_mm)))]
+        out.append((Lesion(st.vessel, centre, st.length_mm), 100 * st.severity, st.calcified))
+    return out
+
+
 def stenosis_grades(folder: Path, subject: io.Subject, predicted_radii: dict[str, torch.Tensor],
                     prior: str) -> list[dict]:
     """Each phantom stenosis inside the patch: its true severity and the grades read off the
     predicted radii and off the reference mask's radii (percent diameter reduction)."""
-    phantom, _ = load_truth(folder)
     masks = MaskRays.from_masks({LUMEN: subject.masks[LUMEN]}, subject.affine)
+    lines = {c.name: c for c in subject.centerlines}
     out = []
-    for stenosis in phantom.stenoses:
-        line = next((c for c in subject.centerlines if c.name == stenosis.vessel), None)
-        if line is None:
+    for lesion, true_pct, calcified in phantom_lesions(folder):
+        if lesion.vessel not in lines:
             continue
-        vessel = phantom.vessel(stenosis.vessel)
-        centre_mm = vessel.points_mm[int(np.argmin(np.abs(vessel.arc_mm - stenosis.center_mm)))]
-        rays = vessel_rays(line, prior)
-        rings = rays.mesh.rings
-        at = int(torch.argmin((rings.origins_mm.double() - torch.as_tensor(centre_mm)).norm(dim=1)))
-        if float((rings.origins_mm[at].double() - torch.as_tensor(centre_mm)).norm()) > 1.0:
-            continue                                           # the lesion is outside the patch
-        arc = rings.arclength_mm.double()
-        try:
-            reference = diameter_stenosis_pct(ring_radii_mm(rays, lumen_targets_mm(masks, rays)), arc,
-                                              float(arc[at]), stenosis.length_mm)
-            predicted = diameter_stenosis_pct(ring_radii_mm(rays, predicted_radii[line.name]), arc,
-                                              float(arc[at]), stenosis.length_mm)
-        except ValueError:                                     # no reference rings inside the patch
+        rays = vessel_rays(lines[lesion.vessel], prior)
+        reference = lesion_grade(rays, lumen_targets_mm(masks, rays), lesion)
+        predicted = lesion_grade(rays, predicted_radii[lesion.vessel], lesion)
+        if reference is None or predicted is None:       # outside the patch, or cut by its edge
             continue
-        out.append({"vessel": line.name, "true_pct": 100 * stenosis.severity, "predicted_pct": predicted,
-                    "reference_mask_pct": reference, "calcified": stenosis.calcified})
+        out.append({"vessel": lesion.vessel, "true_pct": true_pct, "predicted_pct": predicted,
+                    "reference_mask_pct": reference, "calcified": calcified})
     return out
 
 
-def scores(mask: np.ndarray, subject: io.Subject) -> dict[str, dict[str, float]]:
-    v = score_masks({LUMEN: mask}, {LUMEN: subject.masks[LUMEN]}, subject.affine)[LUMEN]
-    return {LUMEN: {"dsc": v["dice"], "assd_mm": v["assd_mm"], "hd95_mm": v["hd95_mm"]}}
+def scores(mask: np.ndarray, subject: io.Subject, prior: str = "tube") -> dict[str, dict[str, float]]:
+    """DSC, ASSD and HD95 of `mask` against the reference lumen: the whole of it ("lumen"), and the
+    part within the rays' reach, RAY_LENGTH_MM of a centerline ("lumen_in_reach"). A vessel of the
+    mask that has no centerline (a phantom vessel that leaves the patch and comes back holds
+    one centerline for its longest run only) cannot be meshed from the centerlines; the second
+    figure leaves it out of the reference, for the model and the trivial tube alike."""
+    reach = trivial_lumen_mask(RAY_LENGTH_MM, [vessel_rays(c, prior) for c in subject.centerlines],
+                               subject.affine, subject.image_hu.shape)
+    reference = subject.masks[LUMEN]
+    out = {}
+    for name, ref in ((LUMEN, reference), (IN_REACH, reference & reach)):
+        v = score_masks({LUMEN: mask}, {LUMEN: ref}, subject.affine)[LUMEN]
+        out[name] = {"dsc": v["dice"], "assd_mm": v["assd_mm"], "hd95_mm": v["hd95_mm"]}
+    return out
 
 
 def run_fold(model: str, mode: str, train_dir: Path, test_dirs: list[Path], args, seed: int) -> dict:
@@ -144,17 +158,17 @@ def run_fold(model: str, mode: str, train_dir: Path, test_dirs: list[Path], args
     log = fit_lumen(net, vessels, config)
     chosen = [c for c in train_subject.centerlines if names is None or c.name in names]
     train_radius = mean_radius_mm([lumen_targets_mm(vessels[0].masks, vessel_rays(c, prior)) for c in chosen])
-    own = scores(predict_lumen(net, train_subject, prior).mask, train_subject)
+    own = scores(predict_lumen(net, train_subject, prior).mask, train_subject, prior)
     tests, trivial, grades, leaks, checks, seconds = [], [], [], [], [], []
     for d in test_dirs:
         subject = io.load_subject(d)
         t0 = time.perf_counter()
         prediction = predict_lumen(net, subject, prior)
         seconds.append(time.perf_counter() - t0)
-        tests.append(scores(prediction.mask, subject))
+        tests.append(scores(prediction.mask, subject, prior))
         rays = [vessel_rays(c, prior) for c in subject.centerlines]
         trivial_mask = trivial_lumen_mask(train_radius, rays, subject.affine, subject.image_hu.shape)
-        trivial.append(scores(trivial_mask, subject))
+        trivial.append(scores(trivial_mask, subject, prior))
         grades.extend({"subject": d.name, **g} for g in stenosis_grades(d, subject, prediction.radii_mm, prior))
         _, pools = pools_of(d)
         gap = pool_gap_mm(subject, pools)
@@ -196,13 +210,16 @@ def markdown(result: dict) -> str:
     lines = [f"# One-shot lumen: one training patch per fold, {result['settings']['n_test']} unseen patches", "",
              *[f"run {i}: commit `{r['commit']}`, {r['date']}, {r['machine']}; rows {', '.join(r['rows'])}; "
                f"settings `{json.dumps(r['settings'])}`" for i, r in enumerate(result["runs"])], "",
-             "| training | model:prior | rows | DSC | ASSD mm | HD95 mm | folds |", "|---|---|---|---|---|---|---|"]
+             "| training | model:prior | rows | reference | DSC | ASSD mm | HD95 mm | folds |",
+             "|---|---|---|---|---|---|---|---|"]
     notes = []
     for mode, by_model in result["modes"].items():
         for model, folds in by_model.items():
-            for key, label in (("test", "unseen"), ("trivial", "trivial tube"), ("own_scan", "own training patch")):
-                ms = summary(folds, key)[LUMEN]
-                lines.append(f"| {mode.upper() if mode == 'cl' else 'Pat'} | {model} | {label} | "
+            for (key, label), (structure, what) in product(
+                    (("test", "unseen"), ("trivial", "trivial tube"), ("own_scan", "own training patch")),
+                    ((LUMEN, "whole mask"), (IN_REACH, "within 6.4 mm of a centerline"))):
+                ms = summary(folds, key)[structure]
+                lines.append(f"| {mode.upper() if mode == 'cl' else 'Pat'} | {model} | {label} | {what} | "
                              f"{ms['dsc'][0]:.3f} ({ms['dsc'][1]:.3f}) | {ms['assd_mm'][0]:.2f} ({ms['assd_mm'][1]:.2f}) | "
                              f"{ms['hd95_mm'][0]:.2f} ({ms['hd95_mm'][1]:.2f}) | {len(folds)} |")
             pairs = sum(sum(c.values()) for f in folds for c in f["self_intersections"])

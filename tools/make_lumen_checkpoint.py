@@ -4,7 +4,8 @@ Chapter "One-shot coronary lumen". Runs exactly what `wof fit --task lumen --tra
 FILE` runs (the default network, pipeline.LUMEN_DEFAULT_GRAPH, with the tube prior; the paper's
 schedule, 280 steps of 10 crops) on the first training patch of tools/lumen_folds.py, every
 vessel of it ("Pat"); then predicts unseen patches of the fold script's test cohort from their
-centerlines and scores them beside the trivial tube of the training lumen's mean radius. The
+centerlines and scores them (lumen_folds.scores: the whole reference, and the part within the rays'
+reach) beside the trivial tube of the training lumen's mean radius. The
 scores, the commit and the settings go into the checkpoint's "provenance". Rerun it:
 
     .venv/bin/python tools/make_lumen_checkpoint.py            # about 10-20 minutes on 2 CPU cores
@@ -22,7 +23,7 @@ from pathlib import Path
 
 import torch
 
-from lumen_folds import TEST_COHORT_SEED, TRAIN_COHORT_SEED, patch_folders, scores
+from lumen_folds import IN_REACH, TEST_COHORT_SEED, TRAIN_COHORT_SEED, patch_folders, scores
 from one_shot_folds import git_commit
 from wof_teach import checkpoint, io, pipeline
 from wof_teach.tasks.lumen import lumen_targets_mm, mean_radius_mm, trivial_lumen_mask, vessel_rays
@@ -72,14 +73,15 @@ def main() -> None:
         predicted = predict_lumen(fitted.model, subject, args.prior).mask
         trivial = trivial_lumen_mask(radius, [vessel_rays(c, args.prior) for c in subject.centerlines],
                                      subject.affine, subject.image_hu.shape)
-        rows.append({"subject": d.name, "model": scores(predicted, subject)["lumen"],
-                     "trivial": scores(trivial, subject)["lumen"]})
+        rows.append({"subject": d.name, "model": scores(predicted, subject, args.prior),
+                     "trivial": scores(trivial, subject, args.prior)})
     record = checkpoint.read_checkpoint(result.path, "fit")
     record["provenance"] = {**provenance, "train_radius_mm": radius, "fit_seconds": result.seconds, "unseen": rows}
     checkpoint.save_checkpoint(record, result.path)
     for row in rows:
-        print(f"{row['subject']}: model DSC {row['model']['dsc']:.3f} HD95 {row['model']['hd95_mm']:.2f} | "
-              f"trivial DSC {row['trivial']['dsc']:.3f} HD95 {row['trivial']['hd95_mm']:.2f}")
+        m, t = row["model"][IN_REACH], row["trivial"][IN_REACH]
+        print(f"{row['subject']} (within reach of the rays): model DSC {m['dsc']:.3f} HD95 "
+              f"{m['hd95_mm']:.2f} | trivial DSC {t['dsc']:.3f} HD95 {t['hd95_mm']:.2f}")
     print(f"wrote {result.path} ({result.seconds / 60:.1f} min fit)")
 
 

@@ -223,12 +223,14 @@ def fit_model(task: SphereTask, subjects: Sequence[io.Subject], spec: ModelSpec,
 
 def shipped_fit(task_name: str) -> Path:
     """The fitted checkpoint shipped for `task_name` (wof_teach/checkpoints/fit_<task>.pt), made by
-    tools/make_fit_checkpoints.py; its record's "provenance" says how it was made and measured."""
-    task = get_task(task_name)
-    path = mae.CHECKPOINT_DIR / f"fit_{task.name}.pt"
+    tools/make_fit_checkpoints.py (tools/make_lumen_checkpoint.py for the lumen); its record's
+    "provenance" says how it was made and measured."""
+    if task_name not in TASK_NAMES:
+        raise ValueError(f"task {task_name!r}: expected one of {sorted(TASK_NAMES)}")
+    path = mae.CHECKPOINT_DIR / f"fit_{task_name}.pt"
+    script = "tools/make_lumen_checkpoint.py" if task_name == LUMEN else "tools/make_fit_checkpoints.py"
     if not path.is_file():
-        raise FileNotFoundError(f"{path}: no shipped checkpoint for task {task.name!r}; "
-                                "tools/make_fit_checkpoints.py makes it")
+        raise FileNotFoundError(f"{path}: no shipped checkpoint for task {task_name!r}; {script} makes it")
     return path
 
 

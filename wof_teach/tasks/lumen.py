@@ -202,3 +202,29 @@ def diameter_stenosis_pct(ring_radii: Tensor, arclength_mm: Tensor, centre_mm: f
     # quantile 0.5 is numpy's median (the mean of the two middle values; torch.median takes the lower)
     reference = torch.stack([side.quantile(0.5) for side in sides]).mean()  # interpolated across a taper
     return float(100.0 * (1.0 - r[lesion].min() / reference))
+
+
+@dataclass(frozen=True)
+class Lesion:
+    """A stenosis to grade: the vessel it is on, its narrowest point and its length."""
+
+    vessel: str              # the vessel's name in centerlines.json
+    centre_mm: np.ndarray    # (3,) world position of the narrowest point, mm
+    length_mm: float         # the narrowing's length along the vessel, mm
+
+
+def lesion_grade(rays: VesselRays, radii_mm: Tensor, lesion: Lesion, max_gap_mm: float = 1.0) -> float | None:
+    """Percent diameter stenosis of `lesion` read off the radii (V,) on one vessel's rays: the
+    lesion sits at the ring nearest its centre. None when no ring lies within max_gap_mm of the
+    centre (the lesion is outside this part of the vessel) or a reference is missing (a lesion
+    cut by the image's edge)."""
+    rings = rays.mesh.rings
+    gaps = (rings.origins_mm.double() - torch.as_tensor(lesion.centre_mm, dtype=torch.float64)).norm(dim=1)
+    at = int(gaps.argmin())
+    if float(gaps[at]) > max_gap_mm:
+        return None
+    arc = rings.arclength_mm.double()
+    try:
+        return diameter_stenosis_pct(ring_radii_mm(rays, radii_mm), arc, float(arc[at]), lesion.length_mm)
+    except ValueError:
+        return None
