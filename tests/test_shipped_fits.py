@@ -1,11 +1,14 @@
-"""The shipped one-shot checkpoints (tools/make_fit_checkpoints.py) on a phantom they never saw.
+"""The shipped one-shot checkpoints (tools/make_fit_checkpoints.py, tools/make_lumen_checkpoint.py)
+on a phantom they never saw.
 
 What the chapters "One-shot pericardium" and "One-shot LV and myocardium" load must do its job:
 beat the trivial predictor on an unseen phantom (the pericardium model also on one of the other
 phantom style, which it never saw a scan of), and give the same DSC when the same patient comes
 on another grid: voxel axes permuted and flipped or int16 (within 0.01), or resampled on a grid
 turned by an arbitrary angle (within 0.02). Resampling is
-scipy.ndimage.map_coordinates, which none of this library's code uses.
+scipy.ndimage.map_coordinates, which none of this library's code uses. The lumen checkpoint of
+chapter "One-shot coronary lumen" must beat the trivial tube on an unseen coronary patch and give
+the same DSC in another voxel order and as int16.
 """
 
 from __future__ import annotations
@@ -111,3 +114,48 @@ def test_a_copy_resampled_on_a_turned_grid_gives_the_same_dsc_within_0_02(fitted
     a, b = dsc(fitted, unseen_subject), dsc(fitted, turned)
     for structure in a:
         assert abs(a[structure] - b[structure]) <= 0.02, (structure, a, b)
+
+
+# ------------------------------------------------------------------ the lumen (tools/make_lumen_checkpoint.py)
+
+@pytest.fixture(scope="module")
+def lumen_fit():
+    return pipeline.load_fitted(pipeline.shipped_fit("lumen"))
+
+
+@pytest.fixture(scope="module")
+def unseen_patch():
+    return cohort.make_subject("coronary", UNSEEN_SEED)[0]
+
+
+def lumen_scores(subject, mask, prior: str) -> dict[str, float]:
+    """DSC and HD95 of a lumen mask against the reference within the rays' reach (6.4 mm of a
+    centerline; tools/lumen_folds.py's 'lumen_in_reach')."""
+    from wof_teach.tasks import lumen
+    rays = [lumen.vessel_rays(c, prior) for c in subject.centerlines]
+    reach = lumen.trivial_lumen_mask(lumen.RAY_LENGTH_MM, rays, subject.affine, subject.shape)
+    s = score_masks({"lumen": mask}, {"lumen": subject.masks["lumen"] & reach}, subject.affine)["lumen"]
+    return {"dice": s["dice"], "hd95_mm": s["hd95_mm"], "assd_mm": s["assd_mm"]}
+
+
+def test_shipped_lumen_fit_beats_the_trivial_tube_on_an_unseen_patch(lumen_fit, unseen_patch):
+    from wof_teach.tasks import lumen
+    from wof_teach.train_lumen import predict_lumen
+    made = lumen_fit.record["provenance"]
+    assert made["script"] == "tools/make_lumen_checkpoint.py"
+    prior = lumen_fit.config.prior
+    model = lumen_scores(unseen_patch, predict_lumen(lumen_fit.model, unseen_patch, prior).mask, prior)
+    rays = [lumen.vessel_rays(c, prior) for c in unseen_patch.centerlines]
+    tube = lumen.trivial_lumen_mask(made["train_radius_mm"], rays, unseen_patch.affine, unseen_patch.shape)
+    trivial = lumen_scores(unseen_patch, tube, prior)
+    assert model["dice"] > trivial["dice"] + 0.03, (model, trivial)
+    assert model["assd_mm"] < trivial["assd_mm"], (model, trivial)
+
+
+def test_shipped_lumen_fit_gives_the_same_dsc_in_another_voxel_order_and_int16(lumen_fit, unseen_patch):
+    from wof_teach.train_lumen import predict_lumen
+    prior = lumen_fit.config.prior
+    moved = permuted_flipped_int16(unseen_patch)
+    a = lumen_scores(unseen_patch, predict_lumen(lumen_fit.model, unseen_patch, prior).mask, prior)
+    b = lumen_scores(moved, predict_lumen(lumen_fit.model, moved, prior).mask, prior)
+    assert abs(a["dice"] - b["dice"]) <= 0.01, (a, b)
