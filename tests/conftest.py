@@ -35,3 +35,13 @@ def _seed_everything():
     np.random.seed(SEED)
     if torch is not None:
         torch.manual_seed(SEED)
+
+
+def wof_fails(capsys, argv: list[str]) -> str:
+    """Run `wof argv`, assert exit 2 with one line on stderr, and return that line."""
+    from wof_teach import cli
+
+    assert cli.main(argv) == cli.EXIT_BAD_INPUT
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1, err
+    return err

@@ -12,11 +12,10 @@ import numpy as np
 import pytest
 import torch
 
+from conftest import wof_fails as fail
 from data_synth import cohort
 from wof_teach import cli, io, metrics, pipeline, train
 from wof_teach.surfaces import read_mesh
-
-EXIT_BAD_INPUT = 2
 
 
 @pytest.fixture(scope="module")
@@ -34,14 +33,6 @@ def model_path(subjects, tmp_path_factory):
                      "--model", "gat", "--encoder", "conv", "--head", "boundary", "--level", "1",
                      "--steps", "3", "--no-progress"]) == 0
     return out
-
-
-def fail(capsys, argv: list[str]) -> str:
-    """Run `wof argv`, assert exit 2 with one line on stderr, and return that line."""
-    assert cli.main(argv) == EXIT_BAD_INPUT
-    err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1, err
-    return err
 
 
 def test_checkpoint_holds_everything_predict_needs(model_path, subjects):

@@ -2,21 +2,18 @@
 
 from __future__ import annotations
 
-import json
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
+from conftest import wof_fails as fail
 from test_train_lumen import vessel_subject
 from wof_teach import cli, io, pipeline
 from wof_teach.io.subject import Centerline
 from wof_teach.surfaces import read_mesh
 from wof_teach.train_lumen import LumenFitConfig
-
-EXIT_BAD_INPUT = 2
 
 
 @pytest.fixture(scope="module")
@@ -36,14 +33,6 @@ def model_path(folders, tmp_path_factory):
                      "--model", "gat", "--prior", "cylinder", "--vessel", "LAD", "--steps", "2",
                      "--seed", "3", "--no-progress"]) == 0
     return out
-
-
-def fail(capsys, argv: list[str]) -> str:
-    """Run `wof argv`, assert exit 2 with one line on stderr, and return that line."""
-    assert cli.main(argv) == EXIT_BAD_INPUT
-    err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1, err
-    return err
 
 
 def test_the_checkpoint_keeps_the_graph_prior_vessels_and_schedule(model_path, folders):

@@ -562,7 +562,8 @@ def test_tangent_smoothing_unfolds_a_noisy_centerline():
 
 def test_tangent_smoothing_warns_where_it_is_not_enough():
     corner = torch.tensor([[0.0, 0.0, 0.0], [5.0, 0.0, 0.0], [5.0, 5.0, 0.0]], dtype=torch.float64)
-    with pytest.warns(UserWarning, match=r"ring \d+ turns with a radius of curvature of .* after tangent"):
+    with pytest.warns(UserWarning, match=r"ring \d+ turns after tangent smoothing with a radius of "
+                                         r"curvature of"):
         tube(corner, 4, ray_length_mm=6.4, tangent_sigma_mm=0.5)
     with pytest.raises(ValueError, match="tangent_sigma_mm"):
         tube(corner, 4, tangent_sigma_mm=-1.0)

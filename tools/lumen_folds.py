@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import tempfile
 import time
 import warnings
@@ -38,7 +37,7 @@ import numpy as np
 import torch
 
 from data_synth.cohort import load_truth, subject_seeds, write_subject
-from one_shot_folds import RESULTS, git_commit, summary
+from one_shot_folds import RESULTS, run_args, run_record, summary
 from wof_teach import io, metrics
 from wof_teach.evaluate import score_masks
 from wof_teach.pipeline import LUMEN_DEFAULT_GRAPH
@@ -247,17 +246,10 @@ def main() -> None:
     parser.add_argument("--merge", action="store_true",
                         help="add this run's modes x models to the existing JSON (each run keeps its commit)")
     parser.add_argument("--quick", action="store_true", help="a tiny run that only checks the script works")
-    args = parser.parse_args()
-    if args.quick:
-        for k, v in QUICK.items():
-            setattr(args, k, v)
-    torch.set_num_threads(args.threads)
+    args = run_args(parser, QUICK)
     warnings.filterwarnings("ignore", message=".*radius of curvature.*")   # sharp phantom bends: counted, not printed
     out = args.out or (RESULTS / f"one_shot_lumen{'_quick' if args.quick else ''}.json")
-    run = {"commit": git_commit(), "date": time.strftime("%Y-%m-%d %H:%M"),
-           "machine": f"{platform.machine()}, {torch.get_num_threads()} torch threads",
-           "settings": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()},
-           "rows": [f"{mode} {model}" for mode in args.modes for model in args.models]}
+    run = {**run_record(args), "rows": [f"{mode} {model}" for mode in args.modes for model in args.models]}
     result = json.loads(out.read_text()) if args.merge and out.exists() else {"runs": [], "modes": {}}
     result["runs"].append(run)
     result["settings"] = run["settings"]

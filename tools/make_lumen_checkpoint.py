@@ -15,16 +15,13 @@ scores, the commit and the settings go into the checkpoint's "provenance". Rerun
 from __future__ import annotations
 
 import argparse
-import platform
 import tempfile
-import time
 import warnings
 from pathlib import Path
 
-import torch
 
 from lumen_folds import IN_REACH, TEST_COHORT_SEED, TRAIN_COHORT_SEED, patch_folders, scores
-from one_shot_folds import git_commit
+from one_shot_folds import run_args, run_record
 from wof_teach import checkpoint, io, pipeline
 from wof_teach.tasks.lumen import lumen_targets_mm, mean_radius_mm, trivial_lumen_mask, vessel_rays
 from wof_teach.train_lumen import predict_lumen, training_vessels
@@ -46,19 +43,11 @@ def main() -> None:
     parser.add_argument("--cache", type=Path, default=Path(tempfile.gettempdir()) / "wof_fold_phantoms")
     parser.add_argument("--out", type=Path, default=OUT)
     parser.add_argument("--quick", action="store_true", help="a tiny run that only checks the script works")
-    args = parser.parse_args()
-    if args.quick:
-        for k, v in QUICK.items():
-            setattr(args, k, v)
-    torch.set_num_threads(args.threads)
+    args = run_args(parser, QUICK)
     warnings.filterwarnings("ignore", message=".*radius of curvature.*")
     train_dir = patch_folders(args.cache, TRAIN_COHORT_SEED, 1)[0]
     test_dirs = patch_folders(args.cache, TEST_COHORT_SEED, args.n_test)
-    settings = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}
-    provenance = {"script": "tools/make_lumen_checkpoint.py", "commit": git_commit(),
-                  "date": time.strftime("%Y-%m-%d %H:%M"),
-                  "machine": f"{platform.machine()}, {torch.get_num_threads()} torch threads",
-                  "settings": settings, "train_subject": train_dir.name}
+    provenance = {"script": "tools/make_lumen_checkpoint.py", **run_record(args), "train_subject": train_dir.name}
     changes = {} if args.batch_size is None else {"batch_size": args.batch_size}
     result = pipeline.fit_lumen_checkpoint([train_dir], args.out, graph=args.graph, prior=args.prior,
                                            steps=args.steps, seed=args.seed, provenance=provenance, **changes)

@@ -65,6 +65,25 @@ def git_commit() -> str:
         return "unknown"
 
 
+def run_args(parser: argparse.ArgumentParser, quick: dict) -> argparse.Namespace:
+    """An experiment script's command line, parsed: --quick sets the `quick` values, and torch gets
+    --threads threads (every script here has both options)."""
+    args = parser.parse_args()
+    if args.quick:
+        for k, v in quick.items():
+            setattr(args, k, v)
+    torch.set_num_threads(args.threads)
+    return args
+
+
+def run_record(args: argparse.Namespace) -> dict:
+    """What a stored result says of the run that made it: the commit (git_commit, read before
+    anything is written), date, machine and threads, and every setting."""
+    return {"commit": git_commit(), "date": time.strftime("%Y-%m-%d %H:%M"),
+            "machine": f"{platform.machine()}, {torch.get_num_threads()} torch threads",
+            "settings": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}}
+
+
 def model_name(defaults) -> str:
     """A fold table's row name for pipeline.FitDefaults: graph:encoder, then :head unless linear,
     then :harmonic when the prediction's harmonic filter is on."""
@@ -233,18 +252,11 @@ def main() -> None:
                         help="start at this fold; with --merge the new folds are added after the stored "
                              "ones (which must number exactly this many)")
     parser.add_argument("--quick", action="store_true", help="a tiny run that only checks the script works")
-    args = parser.parse_args()
-    if args.quick:
-        for k, v in QUICK.items():
-            setattr(args, k, v)
-    torch.set_num_threads(args.threads)
+    args = run_args(parser, QUICK)
     defaults = DEFAULTS[args.task]
     models = args.models or [model_name(defaults)]
     out = args.out or (RESULTS / f"one_shot_{args.task}{'_quick' if args.quick else ''}.json")
-    run = {"commit": git_commit(), "date": time.strftime("%Y-%m-%d %H:%M"),
-           "machine": f"{platform.machine()}, {torch.get_num_threads()} torch threads",
-           "settings": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()},
-           "rows": [f"{style} {model}" for style in args.styles for model in models]}
+    run = {**run_record(args), "rows": [f"{style} {model}" for style in args.styles for model in models]}
     if args.merge and out.exists():
         result = json.loads(out.read_text())
         if result.get("task") != args.task:

@@ -10,6 +10,7 @@ import numpy as np
 
 from .core import Case, CheckResult, _scalar, checker, run_cases
 from .inputs import on_copies
+from .one_shot_pericardium import still_inside_case
 
 
 @checker
@@ -19,7 +20,7 @@ def check_first_exit(fn: Callable[..., Any]) -> CheckResult:
     interpolated; 0 when it is never inside, the ray's end (S - 1) step when it never leaves."""
     one = np.array([1.0, 1.0, 1.0, 0.75, 0.25, 0.0, 0.0])
     neighbour = np.array([1.0, 1.0, 0.6, 0.2, 0.0, 0.0, 1.0, 1.0, 0.0])
-    never, still = np.zeros(5), np.ones(4)
+    never = np.zeros(5)
     cases = [
         Case("one crossing, 0.2 mm steps", (one, 0.2), np.array(0.7),
              "The value falls from 0.75 (t = 0.6 mm) to 0.25 (t = 0.8 mm): 0.5 is crossed half-way, at 0.7 mm.",
@@ -37,12 +38,7 @@ def check_first_exit(fn: Callable[..., Any]) -> CheckResult:
         Case("never inside", (never, 0.2), np.array(0.0),
              "A ray that starts outside and never enters (a centerline point off the lumen) gets 0.",
              known_wrong=((0.8, "a ray that never enters gets 0, not the ray's length."),)),
-        Case("still inside at the end", (still, 2.0), np.array(6.0),
-             "A ray that never leaves is clipped at its end: the last sample, t = (S - 1) x step = 6 mm.",
-             known_wrong=((0.0, "this ray is inside all the way: it has not left, so clip it at its end, "
-                                "(S - 1) x step = 6 mm, rather than calling it empty (0)."),
-                          (8.0, "the last sample is at (S - 1) x step = 6 mm (the first is at t = 0), "
-                                "not S x step = 8 mm."))),
+        still_inside_case(),
     ]
     checked = on_copies(fn, ("values", "step_mm"))
     return run_cases("first_exit", lambda v, s: _scalar(checked(v, s)), cases)

@@ -13,6 +13,16 @@ from .core import Case, CheckResult, _scalar, checker, run_cases
 from .inputs import on_copies
 
 
+def still_inside_case() -> Case:
+    """The exit checkers' ray that never leaves (shared with the lumen's first exit)."""
+    return Case("still inside at the end", (np.ones(4), 2.0), np.array(6.0),
+                "A ray that never leaves is clipped at its end: the last sample, t = (S - 1) x step = 6 mm.",
+                known_wrong=((0.0, "this ray is inside all the way: it has not left, so clip it at its end, "
+                                   "(S - 1) x step = 6 mm, rather than calling it empty (0)."),
+                             (8.0, "the last sample is at (S - 1) x step = 6 mm (the first is at t = 0), "
+                                   "not S x step = 8 mm.")))
+
+
 @checker
 def check_last_exit(fn: Callable[..., Any]) -> CheckResult:
     """Check ``fn(values (S,), step_mm) -> radius mm``: where a ray, sampled at t = 0, step, ..
@@ -21,7 +31,7 @@ def check_last_exit(fn: Callable[..., Any]) -> CheckResult:
     one = np.array([1.0, 1.0, 1.0, 0.75, 0.25, 0.0, 0.0])
     twice = np.array([1.0, 1.0, 0.0, 0.0, 1.0, 1.0, 0.0, 0.0])
     enters = np.array([0.0, 0.0, 1.0, 1.0, 0.6, 0.2])
-    never, still = np.zeros(5), np.ones(4)
+    never = np.zeros(5)
     first_fall = "keep the last fall, not the first: "
     cases = [
         Case("one crossing, 0.5 mm steps", (one, 0.5), np.array(1.75),
@@ -48,12 +58,7 @@ def check_last_exit(fn: Callable[..., Any]) -> CheckResult:
         Case("never inside", (never, 1.0), np.array(0.0),
              "A ray that never enters the structure (a seed moved outside it, looking away) gets 0.",
              known_wrong=((4.0, "a ray that never enters gets 0, not the ray's length."),)),
-        Case("still inside at the end", (still, 2.0), np.array(6.0),
-             "A ray that never leaves is clipped at its end: the last sample, t = (S - 1) x step = 6 mm.",
-             known_wrong=((0.0, "this ray is inside all the way: it has not left, so clip it at its end, "
-                                "(S - 1) x step = 6 mm, rather than calling it empty (0)."),
-                          (8.0, "the last sample is at (S - 1) x step = 6 mm (the first is at t = 0), "
-                                "not S x step = 8 mm."))),
+        still_inside_case(),
     ]
     checked = on_copies(fn, ("values", "step_mm"))
     return run_cases("last_exit", lambda v, s: _scalar(checked(v, s)), cases)

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import math
 import warnings
+from collections.abc import Callable
 
 import numpy as np
 import torch
@@ -56,13 +57,8 @@ def _warn_sharp_kinks(points_mm: Tensor, ray_length_mm: float) -> None:
     turn_rad = torch.atan2(torch.linalg.cross(into, out, dim=1).norm(dim=1),
                            (into * out).sum(dim=1))                        # (N - 2,)
     radius_mm = (into.norm(dim=1) + out.norm(dim=1)) / 2 / turn_rad  # (N - 2,) inf where straight
-    sharp = radius_mm < ray_length_mm
-    if sharp.any():
-        i = int(radius_mm.argmin())
-        warnings.warn(f"centerline point {i + 1} bends with a radius of curvature of "
-                      f"{float(radius_mm[i]):.3g} mm, less than ray_length_mm={ray_length_mm} mm "
-                      f"({int(sharp.sum())} such points): rays of adjacent rings would cross; "
-                      f"smooth the centerline or shorten the rays", stacklevel=3)
+    _warn_below(radius_mm, ray_length_mm, lambda i: f"centerline point {i + 1} bends", "points",
+                "smooth the centerline or shorten the rays")
 
 
 def resample_centerline(points_mm: Tensor, ring_spacing_mm: float) -> tuple[Tensor, Tensor]:
@@ -117,13 +113,19 @@ def _warn_sharp_turns(tangents: Tensor, ring_spacing_mm: float, ray_length_mm: f
     turn_rad = torch.atan2(torch.linalg.cross(tangents[:-1], tangents[1:], dim=1).norm(dim=1),
                            (tangents[:-1] * tangents[1:]).sum(dim=1))          # (R - 1,)
     radius_mm = ring_spacing_mm / turn_rad                                       # inf where straight
+    _warn_below(radius_mm, ray_length_mm, lambda i: f"ring {i} turns after tangent smoothing",
+                "rings", "smooth the centerline more or shorten the rays")
+
+
+def _warn_below(radius_mm: Tensor, ray_length_mm: float, where: Callable[[int], str], unit: str,
+                remedy: str) -> None:
+    """One warning for the sharpest of the radii of curvature (n,) below the ray length, if any."""
     sharp = radius_mm < ray_length_mm
     if sharp.any():
         i = int(radius_mm.argmin())
-        warnings.warn(f"ring {i} turns with a radius of curvature of {float(radius_mm[i]):.3g} mm "
-                      f"after tangent smoothing, less than ray_length_mm={ray_length_mm} mm "
-                      f"({int(sharp.sum())} such rings): rays of adjacent rings would cross; "
-                      f"smooth the centerline more or shorten the rays", stacklevel=3)
+        warnings.warn(f"{where(i)} with a radius of curvature of {float(radius_mm[i]):.3g} mm, less "
+                      f"than ray_length_mm={ray_length_mm} mm ({int(sharp.sum())} such {unit}): rays "
+                      f"of adjacent rings would cross; {remedy}", stacklevel=4)
 
 
 def _first_normal(tangent: Tensor) -> Tensor:
