@@ -264,8 +264,8 @@ def main() -> None:
                 result["modes"].setdefault(mode, {})[model] = folds
                 out.parent.mkdir(parents=True, exist_ok=True)
                 out.write_text(json.dumps(result, indent=1) + "\n")           # after every fold
+                out.with_suffix(".md").write_text(markdown(result))
                 print(f"{mode} {model} fold {i}: " + json.dumps(summary([folds[-1]], "test")), flush=True)
-    out.with_suffix(".md").write_text(markdown(result))
     print(markdown(result))
 
 
