@@ -4,9 +4,10 @@ Chapter "One-shot coronary lumen" (paper "Coronary lumen segmentation"). World m
 The rays and targets are those of `tasks.lumen`; this module adds the views and the loop.
 
 A view is a crop of `crop_rings` consecutive rings of one training vessel (0.5 mm apart, so 16 mm
-for 33 rings; a shorter vessel is used whole, cut to 1 + a multiple of 8 rings), its centerline moved by a random offset of at most `jitter_mm` (so a prediction
-tolerates a centerline that is not exactly central: the targets are read from the moved rays),
-the image zoomed by a factor drawn from `scale_range` (the sampling step times the factor). The
+for 33 rings; a shorter vessel is used whole, cut to 1 + a multiple of 8 rings), its centerline
+moved by a random offset of at most `jitter_mm` (so a prediction tolerates a centerline that is
+not exactly central: the targets are read from the moved rays), the image zoomed by a factor
+drawn from `scale_range` (the sampling step times the factor). The
 crop is rebuilt as a tube of its own, so a bend in the crop is what the tube prior's graph sees;
 (crop_rings - 1) is a multiple of 8, so the GEM-UNet's coarse levels (every 4th and 8th ring)
 end on the crop's last ring. Turns about the centerline, which the issue lists, are left out: a
@@ -125,7 +126,8 @@ def training_vessels(subject: io.Subject, names: Sequence[str] | None = None) ->
     masks = MaskRays.from_masks({LUMEN: subject.masks[LUMEN]}, subject.affine)
     vessels = [TrainingVessel(c.name, vessel_rays(c).mesh.rings.origins_mm.double(), caster, masks)
                for c in chosen]
-    short = [v for v in vessels if v.ring_origins_mm.shape[0] < MIN_VIEW_RINGS]
+    long_enough = [v.ring_origins_mm.shape[0] >= MIN_VIEW_RINGS for v in vessels]
+    short = [v for v, ok in zip(vessels, long_enough) if not ok]
     if short and names is not None:        # asked for by name: say so rather than drop it
         raise ValueError(f"{where}: vessel '{short[0].name}' is {_length_mm(short[0]):.1f} mm long; a "
                          f"training view needs {(MIN_VIEW_RINGS - 1) * RING_SPACING_MM:g} mm of it")
@@ -133,7 +135,7 @@ def training_vessels(subject: io.Subject, names: Sequence[str] | None = None) ->
         warnings.warn(f"{where}: vessels {[v.name for v in short]} are shorter than "
                       f"{(MIN_VIEW_RINGS - 1) * RING_SPACING_MM:g} mm, a training view; left out",
                       stacklevel=2)
-    kept = [v for v in vessels if v not in short]
+    kept = [v for v, ok in zip(vessels, long_enough) if ok]
     if not kept:
         raise ValueError(f"{where}: no vessel is {(MIN_VIEW_RINGS - 1) * RING_SPACING_MM:g} mm long, "
                          f"the least a training view takes")
