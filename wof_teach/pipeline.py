@@ -9,9 +9,10 @@ renamed into place).
 from __future__ import annotations
 
 import os
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, NamedTuple, Sequence
+from typing import Any, Callable, Iterator, NamedTuple, Sequence
 
 import torch
 from tqdm.auto import tqdm
@@ -143,22 +144,10 @@ def fit_checkpoint(task_name: str, train_paths: Sequence[str | Path], out: str |
     if not train_paths:
         raise ValueError("--train: name at least one annotated subject folder")
     subjects = [io.load_subject(p, require=[*task.structures, task.landmark]) for p in train_paths]
-    bar = tqdm(total=config.steps, desc=f"wof fit {task.name}", unit="step", disable=not progress)
-
-    def advance(step: int, loss_mm: float) -> None:
-        bar.set_postfix(loss_mm=f"{loss_mm:.2f}", refresh=False)
-        bar.update()
-
-    try:
+    with _step_bar(config.steps, task.name, "loss_mm", 2, progress) as advance:
         model, config, log = fit_model(task, subjects, spec, config, advance)
-    finally:
-        bar.close()
-    record = {"format": checkpoint.FORMATS["fit"], "task": task.name, "model_spec": spec.to_record(),
-              "config": config.to_record(), "weights": model.cpu().state_dict(),
-              "training": {"subjects": [str(s.path) for s in subjects], "losses": log.losses,
-                           "seconds": log.seconds, "torch": str(torch.__version__)},
-              "provenance": dict(provenance or {})}
-    return FitResult(checkpoint.save_checkpoint(record, out), log.losses, log.seconds)
+    return _save_fit(out, task.name, spec.to_record(), config.to_record(), model, subjects, log,
+                     provenance)
 
 
 def fit_lumen_checkpoint(train_paths: Sequence[str | Path], out: str | Path, *, graph: str | None = None,
@@ -187,20 +176,36 @@ def fit_lumen_checkpoint(train_paths: Sequence[str | Path], out: str | Path, *, 
     training = [v for s in subjects for v in training_vessels(s, vessels)]
     torch.manual_seed(config.seed)
     model = build_lumen_model(graph).to(_device())
-    bar = tqdm(total=config.steps, desc="wof fit lumen", unit="step", disable=not progress)
+    with _step_bar(config.steps, LUMEN, "loss_mm2", 3, progress) as advance:
+        log = fit_lumen(model, training, config, advance)
+    return _save_fit(out, LUMEN, {"graph": graph}, config.to_record(), model, subjects, log, provenance,
+                     vessels=[v.name for v in training])
 
-    def advance(step: int, loss_mm2: float) -> None:
-        bar.set_postfix(loss_mm2=f"{loss_mm2:.3f}", refresh=False)
+
+@contextmanager
+def _step_bar(steps: int, task_name: str, loss_name: str, digits: int,
+              progress: bool) -> Iterator[Callable[[int, float], None]]:
+    """A tqdm bar over a fit's steps; yields the progress callback that shows each step's loss."""
+    bar = tqdm(total=steps, desc=f"wof fit {task_name}", unit="step", disable=not progress)
+
+    def advance(step: int, loss: float) -> None:
+        bar.set_postfix({loss_name: f"{loss:.{digits}f}"}, refresh=False)
         bar.update()
 
     try:
-        log = fit_lumen(model, training, config, advance)
+        yield advance
     finally:
         bar.close()
-    record = {"format": checkpoint.FORMATS["fit"], "task": LUMEN, "model_spec": {"graph": graph},
-              "config": config.to_record(), "weights": model.cpu().state_dict(),
-              "training": {"subjects": [str(s.path) for s in subjects],
-                           "vessels": [v.name for v in training], "losses": log.losses,
+
+
+def _save_fit(out: Path, task_name: str, model_spec: dict[str, Any], config: dict[str, Any],
+              model: SphereModel, subjects: Sequence[io.Subject], log: Any,
+              provenance: dict[str, Any] | None, **training: Any) -> FitResult:
+    """Write the fit checkpoint of a trained model (checkpoint.FORMATS["fit"]) atomically; `training`
+    adds entries to its training record (e.g. the lumen's vessels)."""
+    record = {"format": checkpoint.FORMATS["fit"], "task": task_name, "model_spec": model_spec,
+              "config": config, "weights": model.cpu().state_dict(),
+              "training": {"subjects": [str(s.path) for s in subjects], **training, "losses": log.losses,
                            "seconds": log.seconds, "torch": str(torch.__version__)},
               "provenance": dict(provenance or {})}
     return FitResult(checkpoint.save_checkpoint(record, out), log.losses, log.seconds)
