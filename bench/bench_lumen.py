@@ -80,7 +80,7 @@ def main() -> None:
     test = io.load_subject(test_dir)
     full = LumenFitConfig(prior=args.prior)
     config = LumenFitConfig(prior=args.prior, steps=args.fit_steps)
-    vessels = training_vessels(io.load_subject(train_dir))
+    vessels = training_vessels(io.load_subject(train_dir), paint_every_mm=config.paint_every_mm)
     print(f"lumen, {args.prior} prior, {torch.get_num_threads()} threads; test patch {test.image_hu.shape} "
           f"voxels, {len(test.centerlines)} vessels ({', '.join(c.name for c in test.centerlines)})")
     print(f"{'network':>10} | fit min (full {full.steps} steps) | predict s: load rays network meshes mask write = total")

@@ -149,9 +149,10 @@ def run_fold(model: str, mode: str, train_dir: Path, test_dirs: list[Path], args
     graph, prior = model.split(":")
     train_subject = io.load_subject(train_dir)
     names = None if mode == "pat" else [followed_vessel(train_dir)]
-    vessels = training_vessels(train_subject, names)
-    config = LumenFitConfig(prior=prior, seed=seed, **{k: getattr(args, k) for k in ("steps", "batch_size")
+    config = LumenFitConfig(prior=prior, seed=seed, **{k: getattr(args, k) for k in ("steps", "batch_size",
+                                                                                     "paint_every_mm")
                                                       if getattr(args, k) is not None})
+    vessels = training_vessels(train_subject, names, paint_every_mm=config.paint_every_mm, seed=seed)
     torch.manual_seed(seed)
     net = build_lumen_model(graph)
     log = fit_lumen(net, vessels, config)
@@ -178,7 +179,8 @@ def run_fold(model: str, mode: str, train_dir: Path, test_dirs: list[Path], args
         checks.append({name: int(len(metrics.self_intersections(mesh).pairs))
                        for name, mesh in prediction.surfaces.items()})
     return {"train": train_dir.name, "mode": mode, "model": model, "seed": seed,
-            "vessels": [v.name for v in vessels], "train_radius_mm": train_radius,
+            "vessels": [v.name for v in vessels if not v.painted], "paint_every_mm": config.paint_every_mm,
+            "train_radius_mm": train_radius,
             "fit_seconds": log.seconds, "predict_seconds_per_subject": float(np.median(seconds)),
             "final_loss_mm2": float(np.mean(log.losses[-10:])), "own_scan": own, "test": tests,
             "trivial": trivial, "stenoses": grades, "leaks": leaks, "self_intersections": checks,
@@ -239,6 +241,8 @@ def main() -> None:
     parser.add_argument("--n-test", type=int, default=10)
     parser.add_argument("--steps", type=int, help="optimiser steps (default: the paper's 280)")
     parser.add_argument("--batch-size", type=int, help="views per step (default 10)")
+    parser.add_argument("--paint-every-mm", type=float,
+                        help="a painted lesion per this much training vessel (default 10; 0: none)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--cache", type=Path, default=Path(tempfile.gettempdir()) / "wof_fold_phantoms")
@@ -249,7 +253,8 @@ def main() -> None:
     args = run_args(parser, QUICK)
     warnings.filterwarnings("ignore", message=".*radius of curvature.*")   # sharp phantom bends: counted, not printed
     out = args.out or (RESULTS / f"one_shot_lumen{'_quick' if args.quick else ''}.json")
-    run = {**run_record(args), "rows": [f"{mode} {model}" for mode in args.modes for model in args.models]}
+    labels = {m: m if args.paint_every_mm is None else f"{m} paint {args.paint_every_mm:g} mm" for m in args.models}
+    run = {**run_record(args), "rows": [f"{mode} {labels[model]}" for mode in args.modes for model in args.models]}
     result = json.loads(out.read_text()) if args.merge and out.exists() else {"runs": [], "modes": {}}
     result["runs"].append(run)
     result["settings"] = run["settings"]
@@ -261,11 +266,11 @@ def main() -> None:
             for i, train_dir in enumerate(train_dirs):
                 folds.append({**run_fold(model, mode, train_dir, test_dirs, args, args.seed + i),
                               "commit": run["commit"]})
-                result["modes"].setdefault(mode, {})[model] = folds
+                result["modes"].setdefault(mode, {})[labels[model]] = folds
                 out.parent.mkdir(parents=True, exist_ok=True)
                 out.write_text(json.dumps(result, indent=1) + "\n")           # after every fold
                 out.with_suffix(".md").write_text(markdown(result))
-                print(f"{mode} {model} fold {i}: " + json.dumps(summary([folds[-1]], "test")), flush=True)
+                print(f"{mode} {labels[model]} fold {i}: " + json.dumps(summary([folds[-1]], "test")), flush=True)
     print(markdown(result))
 
 

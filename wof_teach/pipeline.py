@@ -173,13 +173,14 @@ def fit_lumen_checkpoint(train_paths: Sequence[str | Path], out: str | Path, *, 
     if not train_paths:
         raise ValueError("--train: name at least one annotated subject folder")
     subjects = [io.load_subject(p, require=[LUMEN, io.CENTERLINES]) for p in train_paths]
-    training = [v for s in subjects for v in training_vessels(s, vessels)]
+    training = [v for s in subjects for v in training_vessels(s, vessels, paint_every_mm=config.paint_every_mm,
+                                                               seed=config.seed)]
     torch.manual_seed(config.seed)
     model = build_lumen_model(graph).to(_device())
     with _step_bar(config.steps, LUMEN, "loss_mm2", 3, progress) as advance:
         log = fit_lumen(model, training, config, advance)
     return _save_fit(out, LUMEN, {"graph": graph}, config.to_record(), model, subjects, log, provenance,
-                     vessels=[v.name for v in training])
+                     vessels=[v.name for v in training if not v.painted])
 
 
 @contextmanager

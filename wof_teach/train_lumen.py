@@ -31,7 +31,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from wof_teach import io, raycast
+from wof_teach import io, lesions, raycast
 from wof_teach.model import GRAPHS, SphereModel
 from wof_teach.nn import RayEncoder
 from wof_teach.nn.encoder import TUBE_BLOCKS
@@ -41,7 +41,7 @@ from wof_teach.tasks.base import MaskRays
 from wof_teach.tasks.lumen import (LEVEL, LUMEN, N_SAMPLES, PRIORS, RAY_LENGTH_MM, RING_SPACING_MM,
                                    STEP_MM, TANGENT_SIGMA_MM, TEMPLATE_RADIUS_MM, VesselRays,
                                    check_centerlines_inside, lumen_loss, lumen_mask, lumen_surface,
-                                   lumen_targets_mm, vessel_rays)
+                                   lumen_targets_mm, ring_radii_mm, vessel_rays)
 
 COARSE_RING_STEP = 8     # GEM-UNet at level 4 pools to levels 2 and 1: every 4th, then 8th ring
 MIN_VIEW_RINGS = COARSE_RING_STEP + 1   # the shortest crop: 4 mm of vessel
@@ -64,6 +64,7 @@ class LumenFitConfig:
     crop_rings: int = 33                       # 16 mm of vessel per view
     jitter_mm: float = 0.3                     # centerline offset of a view, at most, mm
     scale_range: tuple[float, float] = (0.8, 1.25)
+    paint_every_mm: float = 10.0               # a painted lesion per this much vessel (0: none)
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -72,6 +73,9 @@ class LumenFitConfig:
         if self.crop_rings < COARSE_RING_STEP + 1 or (self.crop_rings - 1) % COARSE_RING_STEP:
             raise ValueError(f"crop_rings must be 1 + a multiple of {COARSE_RING_STEP} (at least "
                              f"{COARSE_RING_STEP + 1}), got {self.crop_rings}")
+        if not self.paint_every_mm >= 0:
+            raise ValueError(f"paint_every_mm must be at least 0 (0: no painted lesions), got "
+                             f"{self.paint_every_mm}")
         if not (self.jitter_mm >= 0 and 0 < self.scale_range[0] <= self.scale_range[1]):
             raise ValueError(f"jitter_mm must be at least 0 and scale_range (low, high) with "
                              f"0 < low <= high, got {self.jitter_mm}, {self.scale_range}")
@@ -86,7 +90,7 @@ class LumenFitConfig:
     @classmethod
     def from_record(cls, record: dict[str, Any]) -> LumenFitConfig:
         tuples = {k: tuple(record[k]) for k in ("betas", "scale_range") if k in record}
-        return cls(**{**record, **tuples})
+        return cls(**{"paint_every_mm": 0.0, **record, **tuples})   # fits before painting had none
 
 
 def build_lumen_model(graph: str = "gem-unet") -> SphereModel:
@@ -105,13 +109,19 @@ class TrainingVessel(NamedTuple):
     ring_origins_mm: Tensor      # (R, 3) float64 centerline resampled every RING_SPACING_MM
     caster: raycast.RayCaster    # the CT, HU
     masks: MaskRays              # the lumen mask
+    painted: bool = False        # on a copy of the scan with lesions painted in (painted_vessels)
 
 
-def training_vessels(subject: io.Subject, names: Sequence[str] | None = None) -> list[TrainingVessel]:
+def training_vessels(subject: io.Subject, names: Sequence[str] | None = None, *,
+                     paint_every_mm: float = 0.0, seed: int = 0) -> list[TrainingVessel]:
     """The vessels of `subject` to train on: all of them (the paper's "Pat") or those in `names`
     (one name: "CL"). Of all of them, those shorter than a view (MIN_VIEW_RINGS rings, 4 mm: a
     branch cut by the image's edge) are left out with a warning; a named one is an error. Raises
-    ValueError naming the subject and what is missing."""
+    ValueError naming the subject and what is missing.
+
+    With `paint_every_mm` > 0 each vessel comes twice: as annotated, and on a copy of the scan with
+    a lesion painted every paint_every_mm of it (`lesions`, drawn with `seed`), marked `painted`;
+    the copies share one painted scan."""
     where = subject.path or "subject"
     if LUMEN not in subject.masks:
         raise ValueError(f"{where}: no masks/{LUMEN}.nii.gz to train the lumen on")
@@ -139,7 +149,29 @@ def training_vessels(subject: io.Subject, names: Sequence[str] | None = None) ->
     if not kept:
         raise ValueError(f"{where}: no vessel is {(MIN_VIEW_RINGS - 1) * RING_SPACING_MM:g} mm long, "
                          f"the least a training view takes")
+    if paint_every_mm > 0:
+        kept = kept + painted_vessels(subject, kept, paint_every_mm, seed)
     return kept
+
+
+def painted_vessels(subject: io.Subject, vessels: Sequence[TrainingVessel], every_mm: float,
+                    seed: int) -> list[TrainingVessel]:
+    """`vessels` of `subject` again, on one copy of its scan and lumen mask with a lesion painted
+    every `every_mm` of each (`lesions.draw_lesions` with numpy's generator of `seed`); the
+    painted radii are relative to each ring's annotated radius (its first-exit targets)."""
+    lines = {c.name: c for c in subject.centerlines}
+    radii = []
+    for v in vessels:
+        rays = vessel_rays(lines[v.name])             # the rings of v.ring_origins_mm
+        radii.append(ring_radii_mm(rays, lumen_targets_mm(v.masks, rays)).numpy())
+    origins = [v.ring_origins_mm.numpy() for v in vessels]
+    lengths = [_length_mm(v) for v in vessels]
+    drawn = lesions.draw_lesions(lengths, every_mm, np.random.default_rng(seed))
+    image, mask = lesions.paint_lesions(subject.image_hu, subject.masks[LUMEN], subject.affine,
+                                        origins, radii, drawn)
+    caster = raycast.image_caster(image, subject.affine)
+    masks = MaskRays.from_masks({LUMEN: mask}, subject.affine)
+    return [TrainingVessel(v.name, v.ring_origins_mm, caster, masks, painted=True) for v in vessels]
 
 
 def _length_mm(vessel: TrainingVessel) -> float:
