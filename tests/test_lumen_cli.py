@@ -13,7 +13,7 @@ from test_train_lumen import vessel_subject
 from wof_teach import cli, io, pipeline
 from wof_teach.io.subject import Centerline
 from wof_teach.surfaces import read_mesh
-from wof_teach.train_lumen import LumenFitConfig
+from wof_teach.train_lumen import LUMEN_PRIOR_WIDTH, LumenFitConfig, build_lumen_model
 
 
 @pytest.fixture(scope="module")
@@ -38,7 +38,9 @@ def model_path(folders, tmp_path_factory):
 def test_the_checkpoint_keeps_the_graph_prior_vessels_and_schedule(model_path, folders):
     fitted = pipeline.load_fitted(model_path)
     assert isinstance(fitted, pipeline.LumenFitted)
-    assert fitted.record["task"] == "lumen" and fitted.record["model_spec"] == {"graph": "gat"}
+    assert fitted.record["task"] == "lumen" and fitted.record["model_spec"] == {
+        "graph": "gat", "encoder": "conv-pos", "head": "boundary", "prior_width": LUMEN_PRIOR_WIDTH}
+    assert fitted.model.head is not None and fitted.model.encoder.position
     assert fitted.config == LumenFitConfig(prior="cylinder", steps=2, seed=3)
     assert fitted.record["training"]["vessels"] == ["LAD"]          # --vessel: the paper's CL
     assert fitted.record["training"]["subjects"] == [str(folders[0])]
@@ -75,8 +77,11 @@ def test_predict_writes_one_mask_and_a_closed_mesh_per_vessel(model_path, folder
 
 def test_a_sphere_option_with_the_lumen_task_is_refused(folders, tmp_path, capsys):
     err = fail(capsys, ["fit", "--task", "lumen", "--train", str(folders[0]), "--out",
-                        str(tmp_path / "m.pt"), "--encoder", "mae", "--level", "3"])
-    assert "--encoder --level: not for --task lumen" in err
+                        str(tmp_path / "m.pt"), "--level", "3"])
+    assert "--level: not for --task lumen" in err
+    err = fail(capsys, ["fit", "--task", "lumen", "--train", str(folders[0]), "--out",
+                        str(tmp_path / "m.pt"), "--encoder", "mae"])
+    assert "--encoder mae: not for --task lumen" in err and "conv-pos" in err
     err = fail(capsys, ["fit", "--task", "pericardium", "--train", str(folders[0]), "--out",
                         str(tmp_path / "m.pt"), "--prior", "tube"])
     assert "--prior: only for --task lumen" in err
@@ -122,3 +127,14 @@ def test_a_lumen_checkpoint_with_broken_settings_is_named(model_path, tmp_path, 
     err = fail(capsys, ["predict", "--model", str(broken), "--subject", str(tmp_path), "--out",
                         str(tmp_path / "pred")])
     assert "broken.pt: a lumen fit checkpoint with unreadable settings" in err
+
+
+def test_a_checkpoint_from_before_the_encoder_and_head_options_reads_as_the_papers(model_path, tmp_path):
+    """model_spec {"graph"} alone (fits before the options): the paper's encoder and linear read-out."""
+    record = torch.load(model_path, weights_only=True)
+    record["model_spec"] = {"graph": "gat"}
+    record["weights"] = build_lumen_model("gat", encoder="conv", head="linear").state_dict()
+    old = tmp_path / "old.pt"
+    torch.save(record, old)
+    fitted = pipeline.load_fitted(old)
+    assert fitted.model.head is None and not fitted.model.encoder.position

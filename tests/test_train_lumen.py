@@ -10,6 +10,8 @@ import torch
 
 from wof_teach import io
 from wof_teach.io.subject import Centerline
+from wof_teach.lesions import draw_lesions
+from wof_teach.tasks.lumen import lumen_targets_mm, vessel_rays
 from wof_teach.train_lumen import (LumenFitConfig, build_lumen_model, draw_lumen_view, fit_lumen,
                                    predict_lumen, training_vessels)
 
@@ -150,3 +152,28 @@ def test_a_vessel_shorter_than_a_view_is_left_out_of_pat_and_refused_by_name(str
     with pytest.raises(ValueError, match="no vessel is 4 mm long"):
         with pytest.warns(UserWarning):
             training_vessels(replace(subject, centerlines=(stub,)))
+
+
+def test_painted_vessels_come_on_a_diseased_copy(straight_2mm):
+    """paint_every_mm=8 on the 24 mm vessel: a second, painted copy whose first exits are narrower
+    where a plaque was drawn (by that plaque's severity, within a voxel) and nowhere wider; the
+    same seed paints the same copy; a fit from before painting reads back as unpainted."""
+    plain, painted = training_vessels(straight_2mm, paint_every_mm=8.0, seed=1)
+    assert not plain.painted and painted.painted and plain.name == painted.name
+    rays = vessel_rays(straight_2mm.centerlines[0])
+    before, after = (lumen_targets_mm(v.masks, rays) for v in (plain, painted))
+    assert float((after - before).max()) <= 0.05
+    drawn = draw_lesions([(plain.ring_origins_mm.shape[0] - 1) * 0.5], 8.0, np.random.default_rng(1))
+    arc = rays.mesh.rings.arclength_mm.double()
+    for lesion in (d for d in drawn if d.kind != "pool"):
+        at = int(torch.argmin((arc - lesion.centre_mm).abs()))
+        ring = rays.mesh.rings.ring == at
+        narrowest = float(after[ring].min())                   # the side the plaque leans to
+        assert narrowest == pytest.approx(2.0 * (1 - lesion.severity), abs=SPACING_MM)
+    assert any(d.kind != "pool" for d in drawn)                  # seed 1 draws a plaque here
+    again = training_vessels(straight_2mm, paint_every_mm=8.0, seed=1)[1]
+    assert torch.equal(lumen_targets_mm(again.masks, rays), after)
+    assert LumenFitConfig.from_record({k: v for k, v in LumenFitConfig().to_record().items()
+                                       if k != "paint_every_mm"}).paint_every_mm == 0.0
+    with pytest.raises(ValueError, match="paint_every_mm"):
+        LumenFitConfig(paint_every_mm=-1.0)

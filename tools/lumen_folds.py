@@ -40,7 +40,7 @@ from data_synth.cohort import load_truth, subject_seeds, write_subject
 from one_shot_folds import RESULTS, run_args, run_record, summary
 from wof_teach import io, metrics
 from wof_teach.evaluate import score_masks
-from wof_teach.pipeline import LUMEN_DEFAULT_GRAPH
+from wof_teach.pipeline import LUMEN_DEFAULT_ENCODER, LUMEN_DEFAULT_GRAPH, LUMEN_DEFAULT_HEAD
 from wof_teach.tasks.lumen import (LUMEN, RAY_LENGTH_MM, Lesion, lesion_grade, lumen_targets_mm,
                                    mean_radius_mm, trivial_lumen_mask, vessel_rays)
 from wof_teach.tasks.base import MaskRays
@@ -154,7 +154,7 @@ def run_fold(model: str, mode: str, train_dir: Path, test_dirs: list[Path], args
                                                       if getattr(args, k) is not None})
     vessels = training_vessels(train_subject, names, paint_every_mm=config.paint_every_mm, seed=seed)
     torch.manual_seed(seed)
-    net = build_lumen_model(graph)
+    net = build_lumen_model(graph, encoder=args.encoder, head=args.head)
     log = fit_lumen(net, vessels, config)
     chosen = [c for c in train_subject.centerlines if names is None or c.name in names]
     train_radius = mean_radius_mm([lumen_targets_mm(vessels[0].masks, vessel_rays(c, prior)) for c in chosen])
@@ -179,6 +179,7 @@ def run_fold(model: str, mode: str, train_dir: Path, test_dirs: list[Path], args
         checks.append({name: int(len(metrics.self_intersections(mesh).pairs))
                        for name, mesh in prediction.surfaces.items()})
     return {"train": train_dir.name, "mode": mode, "model": model, "seed": seed,
+            "encoder": args.encoder, "head": args.head,
             "vessels": [v.name for v in vessels if not v.painted], "paint_every_mm": config.paint_every_mm,
             "train_radius_mm": train_radius,
             "fit_seconds": log.seconds, "predict_seconds_per_subject": float(np.median(seconds)),
@@ -241,6 +242,8 @@ def main() -> None:
     parser.add_argument("--n-test", type=int, default=10)
     parser.add_argument("--steps", type=int, help="optimiser steps (default: the paper's 280)")
     parser.add_argument("--batch-size", type=int, help="views per step (default 10)")
+    parser.add_argument("--encoder", default=LUMEN_DEFAULT_ENCODER, choices=["conv", "conv-pos"])
+    parser.add_argument("--head", default=LUMEN_DEFAULT_HEAD, choices=["linear", "boundary"])
     parser.add_argument("--paint-every-mm", type=float,
                         help="a painted lesion per this much training vessel (default 10; 0: none)")
     parser.add_argument("--seed", type=int, default=0)
@@ -253,7 +256,9 @@ def main() -> None:
     args = run_args(parser, QUICK)
     warnings.filterwarnings("ignore", message=".*radius of curvature.*")   # sharp phantom bends: counted, not printed
     out = args.out or (RESULTS / f"one_shot_lumen{'_quick' if args.quick else ''}.json")
-    labels = {m: m if args.paint_every_mm is None else f"{m} paint {args.paint_every_mm:g} mm" for m in args.models}
+    labels = {m: f"{m} {args.encoder}+{args.head}" + ("" if args.paint_every_mm is None
+                                                      else f" paint {args.paint_every_mm:g} mm")
+              for m in args.models}
     run = {**run_record(args), "rows": [f"{mode} {labels[model]}" for mode in args.modes for model in args.models]}
     result = json.loads(out.read_text()) if args.merge and out.exists() else {"runs": [], "modes": {}}
     result["runs"].append(run)

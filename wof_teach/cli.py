@@ -170,12 +170,15 @@ def fit(args: argparse.Namespace) -> int:
 
 def _fit_lumen(args: argparse.Namespace, pipeline) -> int:
     """`wof fit --task lumen`: the tube model on the subjects' centerlines (train_lumen)."""
-    sphere_only = [f"--{k.replace('_', '-')}" for k in ("encoder", "head", "level", "harmonic_mm")
-                   if getattr(args, k) is not None]
+    sphere_only = [f"--{k.replace('_', '-')}" for k in ("level", "harmonic_mm") if getattr(args, k) is not None]
     if sphere_only:
-        raise ValueError(f"{' '.join(sphere_only)}: not for --task lumen (its rays, 48 per ring, and "
-                         f"its tube ray encoder are the paper's; choose --model and --prior)")
-    result = pipeline.fit_lumen_checkpoint(args.train, args.out, graph=args.model, prior=args.prior,
+        raise ValueError(f"{' '.join(sphere_only)}: not for --task lumen (its rays, 48 per ring, are "
+                         f"the paper's; choose --model, --encoder, --head and --prior)")
+    if args.encoder is not None and args.encoder.startswith("mae"):
+        raise ValueError(f"--encoder {args.encoder}: not for --task lumen (the MAE encodes 256-sample "
+                         f"sphere rays; the lumen's are 32 samples): choose conv or conv-pos")
+    result = pipeline.fit_lumen_checkpoint(args.train, args.out, graph=args.model, encoder=args.encoder,
+                                           head=args.head, prior=args.prior,
                                            vessels=args.vessel, steps=args.steps, seed=args.seed,
                                            progress=not args.no_progress)
     print(f"wof fit: lumen, {len(result.losses)} steps in {result.seconds / 60:.1f} min, "
@@ -272,7 +275,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "'CL'); default every vessel ('Pat')")
     p.add_argument("--encoder", choices=["conv", "conv-pos", "mae", "mae-tuned"],
                    help="ray encoder: the 1D ResNet (conv-pos: with a ray-position channel), the "
-                        "shipped MAE frozen, or fine-tuned (default: conv for the pericardium, mae for the LV)")
+                        "shipped MAE frozen, or fine-tuned (default: conv for the pericardium, mae for the LV, "
+                        "conv-pos for the lumen)")
     p.add_argument("--head", choices=["linear", "boundary"],
                    help="read-out: the paper's linear layer on each vertex's graph feature, or the "
                         "boundary head (a soft argmax on the ray's own samples under the graph's "

@@ -26,7 +26,7 @@ from wof_teach.tasks import TASKS, SphereTask, get_task
 from wof_teach.tasks.lumen import LUMEN
 from wof_teach.schedule import cycles_steps
 from wof_teach.train import FitConfig, FitLog, fit, paper_config, predict, training_scan, with_harmonic_degrees
-from wof_teach.train_lumen import (LumenFitConfig, build_lumen_model, fit_lumen, predict_lumen,
+from wof_teach.train_lumen import (LUMEN_PRIOR_WIDTH, LumenFitConfig, build_lumen_model, fit_lumen, predict_lumen,
                                    training_vessels)
 
 MESHES_DIR = "meshes"
@@ -86,8 +86,12 @@ DEFAULTS = {"pericardium": FitDefaults("gat", "conv", head="boundary", prior_wid
 
 
 # The lumen task (tasks.lumen, train_lumen) is not a SphereTask: its rays start on centerlines.
-# Default: the paper's best (Table 4), GEM-UNet with the tube prior.
+# Default: the paper's best (Table 4), GEM-UNet with the tube prior; and, not in the paper, the
+# ray-position channel and the boundary head (results/one_shot_lumen.md: the linear read-out of a
+# ray's averaged encoding misses narrowings its own ray shows).
 LUMEN_DEFAULT_GRAPH = "gem-unet"
+LUMEN_DEFAULT_ENCODER = "conv-pos"
+LUMEN_DEFAULT_HEAD = "boundary"
 TASK_NAMES = (*TASKS, LUMEN)     # what `wof fit --task` accepts
 
 
@@ -151,6 +155,7 @@ def fit_checkpoint(task_name: str, train_paths: Sequence[str | Path], out: str |
 
 
 def fit_lumen_checkpoint(train_paths: Sequence[str | Path], out: str | Path, *, graph: str | None = None,
+                         encoder: str | None = None, head: str | None = None,
                          prior: str | None = None, vessels: Sequence[str] | None = None,
                          steps: int | None = None, seed: int = 0, progress: bool = True,
                          provenance: dict[str, Any] | None = None, **config_changes: Any) -> FitResult:
@@ -160,13 +165,15 @@ def fit_lumen_checkpoint(train_paths: Sequence[str | Path], out: str | Path, *, 
         train_paths: subject folders with masks/lumen.nii.gz and centerlines.json.
         out: checkpoint file (written atomically).
         graph: "gat", "gem-cnn" or "gem-unet" (default LUMEN_DEFAULT_GRAPH).
+        encoder, head: train_lumen.build_lumen_model's (default LUMEN_DEFAULT_ENCODER, _HEAD).
         prior: "tube" or "cylinder" (default tube).
         vessels: train only on the vessels of these names (one name: the paper's "CL"); default
             every vessel of every subject ("Pat").
         steps, seed, config_changes: LumenFitConfig fields (default: the paper's schedule).
         provenance: plain values stored under the record's "provenance".
     """
-    graph = graph or LUMEN_DEFAULT_GRAPH
+    spec = {"graph": graph or LUMEN_DEFAULT_GRAPH, "encoder": encoder or LUMEN_DEFAULT_ENCODER,
+            "head": head or LUMEN_DEFAULT_HEAD, "prior_width": LUMEN_PRIOR_WIDTH}
     config = LumenFitConfig(**{"prior": prior or "tube", "seed": seed,
                                **({} if steps is None else {"steps": steps}), **config_changes})
     out = _checked_output_file(out, "--out")
@@ -176,10 +183,10 @@ def fit_lumen_checkpoint(train_paths: Sequence[str | Path], out: str | Path, *, 
     training = [v for s in subjects for v in training_vessels(s, vessels, paint_every_mm=config.paint_every_mm,
                                                                seed=config.seed)]
     torch.manual_seed(config.seed)
-    model = build_lumen_model(graph).to(_device())
+    model = build_lumen_model(**spec).to(_device())
     with _step_bar(config.steps, LUMEN, "loss_mm2", 3, progress) as advance:
         log = fit_lumen(model, training, config, advance)
-    return _save_fit(out, LUMEN, {"graph": graph}, config.to_record(), model, subjects, log, provenance,
+    return _save_fit(out, LUMEN, spec, config.to_record(), model, subjects, log, provenance,
                      vessels=[v.name for v in training if not v.painted])
 
 
@@ -259,7 +266,8 @@ def load_fitted(path: str | Path) -> FittedModel | LumenFitted:
     record = checkpoint.read_checkpoint(path, "fit")
     if record.get("task") == LUMEN:
         try:
-            model = build_lumen_model(record["model_spec"]["graph"])
+            model = build_lumen_model(**{"encoder": "conv", "head": "linear",     # fits from before
+                                         **record["model_spec"]})               # the two options
             config = LumenFitConfig.from_record(record["config"])
             model.load_state_dict(record["weights"])
         except (KeyError, TypeError, ValueError, RuntimeError) as err:

@@ -33,7 +33,7 @@ from torch import Tensor
 
 from wof_teach import io, lesions, raycast
 from wof_teach.model import GRAPHS, SphereModel
-from wof_teach.nn import RayEncoder
+from wof_teach.nn import BoundaryHead, RayEncoder
 from wof_teach.nn.encoder import TUBE_BLOCKS
 from wof_teach.priors import Mesh, cylinder, tube
 from wof_teach.schedule import adamw_with_schedule, cycles_steps, optimise
@@ -65,6 +65,7 @@ class LumenFitConfig:
     jitter_mm: float = 0.3                     # centerline offset of a view, at most, mm
     scale_range: tuple[float, float] = (0.8, 1.25)
     paint_every_mm: float = 10.0               # a painted lesion per this much vessel (0: none)
+    prior_weight: float = 1.0                  # a boundary head's loss adds this times its prior's
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -93,13 +94,28 @@ class LumenFitConfig:
         return cls(**{"paint_every_mm": 0.0, **record, **tuples})   # fits before painting had none
 
 
-def build_lumen_model(graph: str = "gem-unet") -> SphereModel:
-    """A fresh tube model: the paper's tube ray encoder (TUBE_BLOCKS, 32 samples) and a graph
-    network with one output per ray (the radius, in units of the ray length)."""
+LUMEN_ENCODERS = ("conv", "conv-pos")     # the paper's 1D encoder; with a ray-position channel
+LUMEN_HEADS = ("linear", "boundary")       # the paper's linear read-out; nn.BoundaryHead
+LUMEN_PRIOR_WIDTH = 0.06                   # the boundary head's prior width, ray lengths (0.38 mm)
+
+
+def build_lumen_model(graph: str = "gem-unet", *, encoder: str = "conv", head: str = "linear",
+                      prior_width: float = LUMEN_PRIOR_WIDTH) -> SphereModel:
+    """A fresh tube model: the paper's tube ray encoder (TUBE_BLOCKS, 32 samples; "conv-pos" adds
+    each sample's place along the ray as a second channel) and a graph network with one output
+    per ray, the radius in units of the ray length: read out linearly (the paper) or, with head
+    "boundary", placed on the ray's own samples by an `nn.BoundaryHead` around the graph's
+    prediction (prior width `prior_width` ray lengths)."""
     if graph not in GRAPHS:
         raise ValueError(f"graph {graph!r}: expected one of {sorted(GRAPHS)}")
-    encoder = RayEncoder(TUBE_BLOCKS)
-    return SphereModel(encoder, GRAPHS[graph](encoder.out_channels, 1))
+    if encoder not in LUMEN_ENCODERS or head not in LUMEN_HEADS:
+        raise ValueError(f"encoder must be one of {LUMEN_ENCODERS} and head one of {LUMEN_HEADS}, "
+                         f"got {encoder!r}, {head!r}")
+    rays = RayEncoder(TUBE_BLOCKS, position=encoder == "conv-pos")
+    if head == "linear":
+        return SphereModel(rays, GRAPHS[graph](rays.out_channels, 1))
+    boundary = BoundaryHead(1, prior_width=prior_width)
+    return SphereModel(rays, GRAPHS[graph](rays.out_channels, boundary.prior_channels), boundary)
 
 
 class TrainingVessel(NamedTuple):
@@ -110,6 +126,7 @@ class TrainingVessel(NamedTuple):
     caster: raycast.RayCaster    # the CT, HU
     masks: MaskRays              # the lumen mask
     painted: bool = False        # on a copy of the scan with lesions painted in (painted_vessels)
+    lesions: tuple[lesions.PaintedLesion, ...] = ()   # those painted on this vessel
 
 
 def training_vessels(subject: io.Subject, names: Sequence[str] | None = None, *,
@@ -171,7 +188,8 @@ def painted_vessels(subject: io.Subject, vessels: Sequence[TrainingVessel], ever
                                         origins, radii, drawn)
     caster = raycast.image_caster(image, subject.affine)
     masks = MaskRays.from_masks({LUMEN: mask}, subject.affine)
-    return [TrainingVessel(v.name, v.ring_origins_mm, caster, masks, painted=True) for v in vessels]
+    return [TrainingVessel(v.name, v.ring_origins_mm, caster, masks, painted=True,
+                          lesions=tuple(d for d in drawn if d.vessel == i)) for i, v in enumerate(vessels)]
 
 
 def _length_mm(vessel: TrainingVessel) -> float:
@@ -248,9 +266,13 @@ def fit_lumen(model: SphereModel, vessels: Sequence[TrainingVessel], config: Lum
     def view_loss(step: int, i: int) -> tuple[Tensor, float]:
         view = draw_lumen_view(vessels[(step * config.batch_size + i) % len(vessels)], config,
                                gen, cylinders)
-        radius = model(view.rays_hu.to(device), view.graph)[:, 0] * view.length_mm   # (V,) mm
-        loss = lumen_loss(radius, view.target_mm.to(device, radius.dtype)) / config.batch_size
-        return loss, loss.item()
+        outputs, prior = model.outputs_and_prior(view.rays_hu.to(device), view.graph)   # (V, 1)
+        target = view.target_mm.to(device, outputs.dtype)
+        loss = lumen_loss(outputs[:, 0] * view.length_mm, target) / config.batch_size
+        reported = loss.item()
+        if prior is not None and config.prior_weight > 0:      # the graph's own radius, trained too
+            loss = loss + config.prior_weight * lumen_loss(prior[:, 0] * view.length_mm, target) / config.batch_size
+        return loss, reported
 
     start = time.perf_counter()
     model.train()
