@@ -1,5 +1,8 @@
 """Benchmark: `wof fit --task lumen` (the default network) and `wof predict` per subject, beside GAT.
 
+Both networks with the default encoder and head (pipeline.LUMEN_DEFAULT_ENCODER, _HEAD) and the
+painted training copy (its painting time is added to the fit once).
+
 Goals (issue "One-shot coronary lumen meshing"): the default lumen fit at most 10 minutes on 2
 CPU cores; prediction at most 2 s per subject with four vessels, every step counted (load the
 folder, cast the rays and run the network on every vessel, close the meshes, voxelise the mask,
@@ -23,7 +26,7 @@ import torch
 
 from data_synth.cohort import write_subject
 from wof_teach import io, raycast
-from wof_teach.pipeline import LUMEN_DEFAULT_GRAPH, MESHES_DIR
+from wof_teach.pipeline import LUMEN_DEFAULT_ENCODER, LUMEN_DEFAULT_GRAPH, LUMEN_DEFAULT_HEAD, MESHES_DIR
 from wof_teach.surfaces import capped, write_mesh
 from wof_teach.tasks.lumen import (LUMEN, N_SAMPLES, RAY_LENGTH_MM, STEP_MM, lumen_mask, lumen_surface,
                                    vessel_rays)
@@ -80,15 +83,17 @@ def main() -> None:
     test = io.load_subject(test_dir)
     full = LumenFitConfig(prior=args.prior)
     config = LumenFitConfig(prior=args.prior, steps=args.fit_steps)
+    start = time.perf_counter()              # the painted copy is made once per fit: counted once
     vessels = training_vessels(io.load_subject(train_dir), paint_every_mm=config.paint_every_mm)
+    paint_s = time.perf_counter() - start
     print(f"lumen, {args.prior} prior, {torch.get_num_threads()} threads; test patch {test.image_hu.shape} "
           f"voxels, {len(test.centerlines)} vessels ({', '.join(c.name for c in test.centerlines)})")
     print(f"{'network':>10} | fit min (full {full.steps} steps) | predict s: load rays network meshes mask write = total")
     for graph in dict.fromkeys((LUMEN_DEFAULT_GRAPH, "gat")):
         torch.manual_seed(0)
-        model = build_lumen_model(graph)
+        model = build_lumen_model(graph, encoder=LUMEN_DEFAULT_ENCODER, head=LUMEN_DEFAULT_HEAD)
         log = fit_lumen(model, vessels, config)
-        fit_min = log.seconds / args.fit_steps * full.steps / 60
+        fit_min = (log.seconds / args.fit_steps * full.steps + paint_s) / 60
         model.eval()
         runs = [predict_steps_s(model, args.prior, test_dir, tmp / f"out_{graph}_{i}")
                 for i in range(args.repeat + 1)][1:]                                  # first: warm-up

@@ -109,9 +109,14 @@ def test_mesh_quality_table_quick_puts_every_row_beside_the_paper(tmp_path):
     run(["tools/mesh_quality_table.py", "--quick", "--threads", "1", "--cache", str(tmp_path / "cache"),
          "--out", str(out)])
     result = json.loads(out.read_text())
-    assert result["commit"] and set(result["rows"]) == {"pericardium", "lv_myocardium"}
+    assert result["commit"] and set(result["rows"]) == {"pericardium", "lv_myocardium", "lumen"}
+    assert set(result["rows"]["lumen"]) == {"proposed (right)", "proposed (equilateral)"}
+    angle = result["columns"].index("min_angle_mean_deg")
+    assert all(0 < row[angle][0] < 60 for row in result["rows"]["lumen"].values())
+    assert set(result["lumen_accuracy"]) == {"right", "equilateral"}
     assert {"MC", "MC + R", "template", "proposed"} <= set(result["rows"]["pericardium"])
     pairs = result["columns"].index("self_intersecting_pairs")
     assert result["rows"]["pericardium"]["proposed"][pairs][0] == 0          # a star-shaped mesh cannot cut itself
     table = out.with_suffix(".md").read_text()
     assert "*paper: MC + R*" in table and "proposed (epicardium)" in table
+    assert "*paper: proposed (equilateral)*" in table and "lumen, equilateral tube: DSC" in table

@@ -1,8 +1,8 @@
 """Make the shipped lumen checkpoint the chapter loads: wof_teach/checkpoints/fit_lumen.pt.
 
 Chapter "One-shot coronary lumen". Runs exactly what `wof fit --task lumen --train PATCH --out
-FILE` runs (the default network, pipeline.LUMEN_DEFAULT_GRAPH, with the tube prior; the paper's
-schedule, 280 steps of 10 crops) on the first training patch of tools/lumen_folds.py, every
+FILE` runs (the default network, pipeline.LUMEN_DEFAULT_GRAPH with LUMEN_DEFAULT_ENCODER and
+LUMEN_DEFAULT_HEAD, the tube prior, painted lesions; the paper's schedule, 280 steps of 10 crops) on the first training patch of tools/lumen_folds.py, every
 vessel of it ("Pat"); then predicts unseen patches of the fold script's test cohort from their
 centerlines and scores them (lumen_folds.scores: the whole reference, and the part within the rays'
 reach) beside the trivial tube of the training lumen's mean radius. The

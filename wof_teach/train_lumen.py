@@ -288,8 +288,10 @@ class LumenPrediction(NamedTuple):
 
 @torch.no_grad()
 def predict_lumen(model: SphereModel, subject: io.Subject, prior: str = "tube", *,
-                  level: int = LEVEL) -> LumenPrediction:
-    """The fitted tube model on every vessel of `subject`: rays along its whole centerline."""
+                  level: int = LEVEL, triangulation: str = "right") -> LumenPrediction:
+    """The fitted tube model on every vessel of `subject`: rays along its whole centerline, on
+    the tube of `triangulation` ("right", what the fit trains on, or "equilateral": odd rings
+    turned by half an angle step, the same network on that graph)."""
     if not subject.centerlines:
         raise ValueError(f"{subject.path or 'subject'}: no centerlines.json (the lumen task casts "
                          f"from the centerlines)")
@@ -299,7 +301,7 @@ def predict_lumen(model: SphereModel, subject: io.Subject, prior: str = "tube", 
     caster = raycast.image_caster(subject.image_hu, subject.affine)
     radii, surfaces = {}, {}
     for centerline in subject.centerlines:
-        rays = vessel_rays(centerline, prior, level=level)
+        rays = vessel_rays(centerline, prior, level=level, triangulation=triangulation)
         hu = caster.sample(rays.origins_mm.float(), rays.directions.float(), N_SAMPLES, STEP_MM)
         r = model(hu.to(device), rays.graph)[:, 0].double().cpu() * RAY_LENGTH_MM
         if not torch.isfinite(r).all():
