@@ -9,7 +9,7 @@ import pytest
 
 PACKAGE = Path(__file__).resolve().parents[1] / "wof_teach"
 # Low to high. A module may import modules of lower layers (and its own package's modules).
-LAYERS = ["priors", "io", "raycast", "schedule", "checkpoint", "augment", "surfaces", "sphere_functions",
+LAYERS = ["priors", "io", "raycast", "schedule", "checkpoint", "augment", "lesions", "surfaces", "sphere_functions",
           "baselines", "metrics", "nn", "mae", "model", "tasks", "train", "train_lumen", "voxel_cnn",
           "pretrain", "pipeline", "evaluate", "viz", "exercises", "cli"]
 
