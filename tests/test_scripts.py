@@ -53,7 +53,8 @@ def test_lumen_folds_quick_grades_stenoses_and_leaks_beside_the_trivial_tube(tmp
          "--cache", str(tmp_path / "cache"), "--out", str(out)])
     result = json.loads(out.read_text())
     assert result["runs"][0]["commit"] and result["settings"]["steps"] == 2
-    fold = result["modes"]["cl"]["gat:cylinder"][0]
+    fold = result["modes"]["cl"]["gat:cylinder conv-pos+boundary"][0]    # the default encoder and head
+    assert fold["encoder"] == "conv-pos" and fold["head"] == "boundary" and fold["paint_every_mm"] == 10.0
     assert len(fold["vessels"]) == 1 and len(fold["test"]) == 2 == len(fold["trivial"])
     assert set(fold["test"][0]) == {"lumen", "lumen_in_reach"}
     assert set(fold["test"][0]["lumen"]) == {"dsc", "assd_mm", "hd95_mm"}
@@ -61,7 +62,7 @@ def test_lumen_folds_quick_grades_stenoses_and_leaks_beside_the_trivial_tube(tmp
     for grade in fold["stenoses"]:
         assert 30 <= grade["true_pct"] <= 90 and abs(grade["reference_mask_pct"] - grade["true_pct"]) < 15
     table = out.with_suffix(".md").read_text()
-    assert "| CL | gat:cylinder | trivial tube |" in table and "stenosis" in table
+    assert "| CL | gat:cylinder conv-pos+boundary | trivial tube |" in table and "stenosis" in table
 
 
 def test_bench_oneshot_prints_both_networks():
