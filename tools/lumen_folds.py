@@ -1,8 +1,9 @@
 """Lumen fold tables: train on one centerline (CL) or one patient (Pat), test on unseen patches.
 
 Issue 13's measure (paper Table 4). For each training mode and each fold, one data_synth coronary
-patch (a different one per fold) is fitted with `train_lumen.fit_lumen` (the paper's schedule
-unless told otherwise): on the vessel the patch follows ("cl", the paper's CL) or on every vessel
+patch (a different one per fold) is fitted with `train_lumen.fit_lumen` (the paper's schedule,
+the library's default encoder and head and its painted lesions unless --encoder, --head,
+--paint-every-mm say otherwise; rows are labelled "graph:prior encoder+head"): on the vessel the patch follows ("cl", the paper's CL) or on every vessel
 in it ("pat"). Every test patch (never trained on, shared by the folds) is predicted from its
 centerlines and scored against its reference lumen mask: DSC, ASSD and HD95 (mm). Beside every
 figure the trivial predictor of the same training data: a tube of the training lumen's mean
