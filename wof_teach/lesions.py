@@ -31,6 +31,8 @@ import numpy as np
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
+from wof_teach.io.coords import voxel_to_world, world_to_voxel
+
 KINDS = ("calcified", "soft", "pool")
 KIND_SHARES = (0.35, 0.35, 0.30)
 CALCIFIED_HU = (650.0, 1200.0)
@@ -137,7 +139,7 @@ def _paint_one(image: np.ndarray, mask: np.ndarray, affine: np.ndarray, spacing_
     if box is None:
         return
     ijk = np.stack(np.meshgrid(*[np.arange(s.start, s.stop) for s in box], indexing="ij"), -1)  # (a, b, c, 3)
-    world = ijk.reshape(-1, 3) @ affine[:3, :3].T + affine[:3, 3]                           # (N, 3)
+    world = voxel_to_world(affine, ijk.reshape(-1, 3).astype(np.float64))                   # (N, 3)
     _, nearest = cKDTree(dense).query(world)                                                 # (N,)
     offset = world - dense[nearest]                                                          # (N, 3)
     rho = np.linalg.norm(offset, axis=1)                                                     # (N,)
@@ -174,7 +176,7 @@ def _voxel_box(affine: np.ndarray, shape: tuple[int, ...], lo_mm: np.ndarray,
     """The voxel index box (clipped to the image) holding the world box [lo_mm, hi_mm]; None if empty."""
     corners = np.array([[x, y, z] for x in (lo_mm[0], hi_mm[0]) for y in (lo_mm[1], hi_mm[1])
                         for z in (lo_mm[2], hi_mm[2])])                                      # (8, 3)
-    ijk = (corners - affine[:3, 3]) @ np.linalg.inv(affine[:3, :3]).T                        # (8, 3)
+    ijk = world_to_voxel(affine, corners)                                                    # (8, 3)
     lo = np.clip(np.floor(ijk.min(0)).astype(int), 0, np.asarray(shape))
     hi = np.clip(np.ceil(ijk.max(0)).astype(int) + 1, 0, np.asarray(shape))
     if np.any(hi <= lo):

@@ -151,8 +151,9 @@ def training_vessels(subject: io.Subject, names: Sequence[str] | None = None, *,
         raise ValueError(f"{where}: no vessel named {missing} (has {[c.name for c in subject.centerlines]})")
     caster = raycast.image_caster(subject.image_hu, subject.affine)
     masks = MaskRays.from_masks({LUMEN: subject.masks[LUMEN]}, subject.affine)
-    vessels = [TrainingVessel(c.name, vessel_rays(c).mesh.rings.origins_mm.double(), caster, masks)
-               for c in chosen]
+    rays = [vessel_rays(c) for c in chosen]
+    vessels = [TrainingVessel(c.name, r.mesh.rings.origins_mm.double(), caster, masks)
+               for c, r in zip(chosen, rays)]
     long_enough = [v.ring_origins_mm.shape[0] >= MIN_VIEW_RINGS for v in vessels]
     short = [v for v, ok in zip(vessels, long_enough) if not ok]
     if short and names is not None:        # asked for by name: say so rather than drop it
@@ -167,20 +168,18 @@ def training_vessels(subject: io.Subject, names: Sequence[str] | None = None, *,
         raise ValueError(f"{where}: no vessel is {(MIN_VIEW_RINGS - 1) * RING_SPACING_MM:g} mm long, "
                          f"the least a training view takes")
     if paint_every_mm > 0:
-        kept = kept + painted_vessels(subject, kept, paint_every_mm, seed)
+        kept_rays = [r for r, ok in zip(rays, long_enough) if ok]
+        kept = kept + painted_vessels(subject, kept, kept_rays, paint_every_mm, seed)
     return kept
 
 
-def painted_vessels(subject: io.Subject, vessels: Sequence[TrainingVessel], every_mm: float,
-                    seed: int) -> list[TrainingVessel]:
+def painted_vessels(subject: io.Subject, vessels: Sequence[TrainingVessel], rays: Sequence[VesselRays],
+                    every_mm: float, seed: int) -> list[TrainingVessel]:
     """`vessels` of `subject` again, on one copy of its scan and lumen mask with a lesion painted
-    every `every_mm` of each (`lesions.draw_lesions` with numpy's generator of `seed`); the
-    painted radii are relative to each ring's annotated radius (its first-exit targets)."""
-    lines = {c.name: c for c in subject.centerlines}
-    radii = []
-    for v in vessels:
-        rays = vessel_rays(lines[v.name])             # the rings of v.ring_origins_mm
-        radii.append(ring_radii_mm(rays, lumen_targets_mm(v.masks, rays)).numpy())
+    every `every_mm` of each (`lesions.draw_lesions` with numpy's generator of `seed`); `rays` are
+    the vessels' own (vessel_rays, whose rings are their ring_origins_mm), and the painted radii
+    are relative to each ring's annotated radius (its first-exit targets)."""
+    radii = [ring_radii_mm(r, lumen_targets_mm(v.masks, r)).numpy() for v, r in zip(vessels, rays)]
     origins = [v.ring_origins_mm.numpy() for v in vessels]
     lengths = [_length_mm(v) for v in vessels]
     drawn = lesions.draw_lesions(lengths, every_mm, np.random.default_rng(seed))
