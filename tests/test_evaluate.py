@@ -7,6 +7,7 @@ import json
 import nibabel as nib
 import numpy as np
 import pytest
+import torch
 
 from wof_teach import cli, io, metrics
 from wof_teach import evaluate as scoring
@@ -124,3 +125,34 @@ def test_mesh_quality_is_scored_where_a_mesh_exists(reference, prediction):
     (subject,) = scoring.evaluate(prediction, reference)
     assert subject.scores[0].quality.n_faces == len(faces)
     assert subject.scores[0].quality.self_intersecting_pairs == 0
+
+
+def test_the_lumen_is_scored_over_its_vessel_meshes_counting_crossings_within_each(tmp_path):
+    # wof predict writes the lumen as one closed mesh per vessel; two overlapping balls stand in for
+    # two vessels that meet at a bifurcation: they cut through each other, neither through itself
+    from wof_teach.priors import Mesh, icosphere
+    from wof_teach.surfaces import write_mesh
+
+    ref, pred = tmp_path / "ref", tmp_path / "pred"
+    _subject(ref, {"lumen": _ball((12, 11, 10), 4)})
+    _mask_file(pred / "masks" / "lumen.nii.gz", _ball((12, 11, 10), 4))
+    sphere = icosphere(2)
+    a = Mesh(sphere.vertices.double() * 3.0 + 10.0, sphere.faces)
+    b = Mesh(a.vertices + torch.tensor([2.0, 0.5, 0.0], dtype=torch.float64), a.faces)
+    (pred / "meshes").mkdir()
+    write_mesh(a, pred / "meshes" / "lumen_LAD.vtp")
+    write_mesh(b, pred / "meshes" / "lumen_LCX.vtp")
+    stacked = Mesh(torch.cat([a.vertices, b.vertices]), torch.cat([a.faces, b.faces + a.n_vertices]))
+    assert len(metrics.self_intersections(stacked).pairs) > 0        # the union does cross
+    (subject,) = scoring.evaluate(pred, ref)
+    quality = subject.scores[0].quality
+    assert quality.n_faces == 2 * a.n_faces and quality.n_vertices == 2 * a.n_vertices
+    assert quality.self_intersecting_pairs == 0 == quality.self_intersecting_faces
+    angles = torch.cat([metrics.min_angle_deg(a), metrics.min_angle_deg(b)])
+    assert quality.min_angle_mean_deg == pytest.approx(float(angles.mean()), abs=1e-3)
+    assert quality.min_angle_min_deg == pytest.approx(float(angles.min()), abs=1e-3)
+    # a mesh that does cut itself still counts: the union of both written as one vessel
+    (pred / "meshes" / "lumen_LCX.vtp").unlink()
+    write_mesh(stacked, pred / "meshes" / "lumen_LAD.vtp")
+    (subject,) = scoring.evaluate(pred, ref)
+    assert subject.scores[0].quality.self_intersecting_pairs == len(metrics.self_intersections(stacked).pairs)

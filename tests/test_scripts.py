@@ -63,6 +63,10 @@ def test_lumen_folds_quick_grades_stenoses_and_leaks_beside_the_trivial_tube(tmp
         assert 30 <= grade["true_pct"] <= 90 and abs(grade["reference_mask_pct"] - grade["true_pct"]) < 15
     table = out.with_suffix(".md").read_text()
     assert "| CL | gat:cylinder conv-pos+boundary | trivial tube |" in table and "stenosis" in table
+    gap = subprocess.run([sys.executable, "tools/lumen_folds.py", "--quick", "--modes", "cl", "--models",
+                          "gat:cylinder", "--merge", "--first-fold", "2", "--out", str(out)],
+                         cwd=ROOT, env=ENV, capture_output=True, text=True, timeout=600)
+    assert gap.returncode != 0 and "holds 1 folds of cl gat:cylinder conv-pos+boundary" in gap.stderr
 
 
 def test_bench_oneshot_prints_both_networks():

@@ -253,6 +253,8 @@ def main() -> None:
     parser.add_argument("--out", type=Path, help="JSON to write (default results/one_shot_lumen.json)")
     parser.add_argument("--merge", action="store_true",
                         help="add this run's modes x models to the existing JSON (each run keeps its commit)")
+    parser.add_argument("--first-fold", type=int, default=0,
+                        help="run folds first-fold .. first-fold + folds - 1 after the stored ones (with --merge)")
     parser.add_argument("--quick", action="store_true", help="a tiny run that only checks the script works")
     args = run_args(parser, QUICK)
     warnings.filterwarnings("ignore", message=".*radius of curvature.*")   # sharp phantom bends: counted, not printed
@@ -264,12 +266,17 @@ def main() -> None:
     result = json.loads(out.read_text()) if args.merge and out.exists() else {"runs": [], "modes": {}}
     result["runs"].append(run)
     result["settings"] = run["settings"]
-    train_dirs = patch_folders(args.cache, TRAIN_COHORT_SEED, args.folds)
+    for mode, model in product(args.modes, args.models):
+        held = len(result["modes"].get(mode, {}).get(labels[model], [])) if args.first_fold else 0
+        if held != args.first_fold:
+            raise SystemExit(f"--first-fold {args.first_fold}: {out} holds {held} folds of {mode} "
+                             f"{labels[model]}; add folds right after the stored ones")
+    train_dirs = patch_folders(args.cache, TRAIN_COHORT_SEED, args.first_fold + args.folds)[args.first_fold:]
     test_dirs = patch_folders(args.cache, TEST_COHORT_SEED, args.n_test)
     for mode in args.modes:
         for model in args.models:
-            folds = []
-            for i, train_dir in enumerate(train_dirs):
+            folds = list(result["modes"].get(mode, {}).get(labels[model], [])) if args.first_fold else []
+            for i, train_dir in enumerate(train_dirs, start=args.first_fold):
                 folds.append({**run_fold(model, mode, train_dir, test_dirs, args, args.seed + i),
                               "commit": run["commit"]})
                 result["modes"].setdefault(mode, {})[labels[model]] = folds

@@ -2,8 +2,9 @@
 
 Chapter "Measuring a segmentation". A prediction folder is what `wof predict` writes:
 masks/<structure>.nii.gz on the reference image's grid and, optionally, meshes/<structure>.vtp in
-world mm. Per structure: DSC, ASSD and HD95 (mm, metrics.surface's default "deepmind" convention)
-and, where a mesh exists, its quality (metrics.quality.MeshQuality).
+world mm (the lumen: meshes/lumen_<vessel>.vtp, one per vessel; see mesh_files). Per structure:
+DSC, ASSD and HD95 (mm, metrics.surface's default "deepmind" convention) and, where a mesh
+exists, its quality (metrics.quality.MeshQuality).
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from typing import NamedTuple
 import numpy as np
 
 from wof_teach import io
-from wof_teach.metrics import MeshQuality, dice, mesh_quality, surface_distances
+from wof_teach.metrics import MeshQuality, dice, mesh_quality_of_parts, surface_distances
 
 MESHES_DIR = "meshes"
 MESH_SUFFIX = ".vtp"
@@ -34,7 +35,7 @@ class StructureScore(NamedTuple):
     dice: float | None
     assd_mm: float | None
     hd95_mm: float | None
-    quality: MeshQuality | None  # None when there is no meshes/<structure>.vtp
+    quality: MeshQuality | None  # None when the prediction has no mesh of it (mesh_files)
     note: str = ""               # e.g. MISSING
 
 
@@ -124,13 +125,25 @@ def evaluate_subject(pred: Path | str, ref: Path | str, *, convention: str = "de
             continue
         distances = surface_distances(predicted[structure], reference, subject.affine,
                                       convention=convention)
-        mesh_path = pred / MESHES_DIR / f"{structure}{MESH_SUFFIX}"
-        if not mesh_path.is_file() and structure in MESH_OF:
-            mesh_path = pred / MESHES_DIR / f"{MESH_OF[structure]}{MESH_SUFFIX}"
-        quality = mesh_quality(read_mesh(mesh_path)) if mesh_path.is_file() else None
+        parts = [read_mesh(path) for path in mesh_files(pred, structure)]
+        quality = mesh_quality_of_parts(parts) if parts else None
         rows.append(StructureScore(structure, dice(predicted[structure], reference),
                                    distances.assd_mm, distances.hd95_mm, quality))
     return SubjectScores(pred.name, tuple(rows))
+
+
+def mesh_files(pred: Path | str, structure: str) -> list[Path]:
+    """The mesh files of `structure` in a prediction folder, [] when there is none.
+
+    meshes/<structure>.vtp; else the surface MESH_OF names (the LV's endocardium, epicardium);
+    else one mesh per part, meshes/<structure>_<part>.vtp (the lumen's closed tube per vessel,
+    scored together by metrics.mesh_quality_of_parts), sorted by name.
+    """
+    folder = Path(pred) / MESHES_DIR
+    for stem in (structure, MESH_OF.get(structure)):
+        if stem is not None and (folder / f"{stem}{MESH_SUFFIX}").is_file():
+            return [folder / f"{stem}{MESH_SUFFIX}"]
+    return sorted(folder.glob(f"{structure}_*{MESH_SUFFIX}")) if folder.is_dir() else []
 
 
 def read_mesh(path: Path | str):

@@ -8,14 +8,14 @@ intersections (self-intersecting face pairs)."""
 from .intersections import SelfIntersections, self_intersecting_faces, self_intersections
 from .mesh_distance import mesh_to_mask_distances, mesh_to_mesh_distances, sample_surface
 from .overlap import dice
-from .quality import (MeshQuality, aspect_ratio, mesh_quality, min_angle_deg, normal_consistency,
-                      scaled_jacobian, scaled_jacobian_emd, triangle_angles_rad)
+from .quality import (MeshQuality, aspect_ratio, mesh_quality, mesh_quality_of_parts, min_angle_deg,
+                      normal_consistency, scaled_jacobian, scaled_jacobian_emd, triangle_angles_rad)
 from .surface import CONVENTIONS, SurfaceDistances, SurfacePoints, surface_distances, surface_points
 
 __all__ = [
     "CONVENTIONS", "MeshQuality", "SelfIntersections", "SurfaceDistances", "SurfacePoints",
-    "aspect_ratio", "dice", "mesh_quality", "mesh_to_mask_distances", "mesh_to_mesh_distances",
-    "min_angle_deg", "normal_consistency", "sample_surface", "scaled_jacobian",
+    "aspect_ratio", "dice", "mesh_quality", "mesh_quality_of_parts", "mesh_to_mask_distances",
+    "mesh_to_mesh_distances", "min_angle_deg", "normal_consistency", "sample_surface", "scaled_jacobian",
     "scaled_jacobian_emd", "self_intersecting_faces", "self_intersections", "surface_distances",
     "surface_points", "triangle_angles_rad",
 ]

@@ -33,6 +33,7 @@ of issue 11) and what follows from it:
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import NamedTuple
 
 import torch
@@ -152,6 +153,36 @@ def mesh_quality(mesh: Mesh) -> MeshQuality:
     Args:
         mesh: a triangle mesh with at least one interior edge, world mm (or any unit).
     """
+    crossings = self_intersections(mesh)
+    return _columns(mesh, len(crossings.pairs), int(crossings.faces.sum()))
+
+
+def mesh_quality_of_parts(parts: Sequence[Mesh]) -> MeshQuality:
+    """The Table 5 columns of a surface made of separate meshes, e.g. the lumen's closed tube per
+    vessel.
+
+    Angles, aspect ratios, normal consistency and EMD run over the faces and interior edges of all
+    parts together (the parts' vertices stacked into one mesh); self-intersections are counted
+    within each part and summed. The vessels of one tree overlap where they branch, so a crossing
+    between two parts belongs to their union, not to either mesh.
+
+    Args:
+        parts: at least one triangle mesh, all in the same units.
+    """
+    if not parts:
+        raise ValueError("mesh_quality_of_parts needs at least one mesh")
+    offsets = [0]
+    for part in parts[:-1]:
+        offsets.append(offsets[-1] + part.n_vertices)
+    stacked = Mesh(torch.cat([p.vertices for p in parts]),
+                   torch.cat([p.faces + offset for p, offset in zip(parts, offsets)]))
+    crossings = [self_intersections(p) for p in parts]
+    return _columns(stacked, sum(len(c.pairs) for c in crossings),
+                    sum(int(c.faces.sum()) for c in crossings))
+
+
+def _columns(mesh: Mesh, crossing_pairs: int, crossing_faces: int) -> MeshQuality:
+    """MeshQuality of `mesh` with its self-intersection counts given."""
     if mesh.n_faces < 2:
         raise ValueError(f"mesh_quality needs at least 2 faces, got {mesh.n_faces}")
     min_angle = min_angle_deg(mesh)                                          # (F,)
@@ -160,15 +191,13 @@ def mesh_quality(mesh: Mesh) -> MeshQuality:
     if normals.numel() == 0:
         raise ValueError("mesh_quality: no two faces share an edge, so normal consistency is "
                          "undefined; is the mesh a triangle soup (duplicated vertices)?")
-    crossings = self_intersections(mesh)
     return MeshQuality(
         n_vertices=mesh.n_vertices, n_faces=mesh.n_faces,
         min_angle_mean_deg=float(min_angle.mean()), min_angle_min_deg=float(min_angle.min()),
         aspect_ratio_mean=float(aspect.mean()), aspect_ratio_max=float(aspect.max()),
         normal_consistency_mean=float(normals.mean()), normal_consistency_min=float(normals.min()),
         sj_emd=scaled_jacobian_emd(mesh),
-        self_intersecting_pairs=len(crossings.pairs),
-        self_intersecting_faces=int(crossings.faces.sum()),
+        self_intersecting_pairs=crossing_pairs, self_intersecting_faces=crossing_faces,
     )
 
 
