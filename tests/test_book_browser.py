@@ -93,8 +93,11 @@ def intro_page(browser):
     frame = frame_el.content_frame()
     frame.wait_for_selector("canvas", state="attached", timeout=PAGE_TIMEOUT_MS)
     page.wait_for_timeout(2000)  # let vtk.js draw its first frame
-    page.screenshot(path=str(SHOTS / "intro_full.png"), full_page=True)
     yield page, frame_el, frame, log
+    # Last: a full-page capture re-lays the page out at its full height and back, which clears a
+    # WebGL canvas that vtk.js does not redraw (its size is unchanged), so taken first it blanked
+    # the 3D view whenever vtk.js had drawn within the 2 s above (measured: ink 0.199 -> 0.007).
+    page.screenshot(path=str(SHOTS / "intro_full.png"), full_page=True)
     page.close()
 
 
@@ -232,7 +235,7 @@ def test_ray_casting_chapter_renders_its_3d_views(browser):
 @pytest.mark.parametrize("chapter", ["04_ray_encoders", "05_message_passing",
                                      "06_gauge_equivariance", "07_multiresolution",
                                      "08_spherical_mae", "09_measuring", "10_one_shot_pericardium",
-                                     "11_one_shot_lv_myo"])
+                                     "11_one_shot_lv_myo", "12_your_own_data", "13_one_shot_lumen"])
 def test_network_chapters_load_offline_and_draw_their_views(browser, chapter):
     page, log = _open(browser, _built(HTML / "book" / f"{chapter}.html").as_uri())
     page.wait_for_load_state("load")
