@@ -12,7 +12,7 @@ import torch
 
 from wof_teach import exercises
 from wof_teach.exercises.gauge_equivariance import _rho
-from wof_teach.nn.gem_geometry import rotate_onto
+from wof_teach.nn.geometry import rotate_onto
 from wof_teach.nn.gem_kernel import rotate_features
 
 BOOK = Path(__file__).resolve().parents[1] / "book"

@@ -1,4 +1,4 @@
-"""wof_teach.nn.gem, gem_geometry and gem_reference: gauges and transport, the kernel basis, the
+"""wof_teach.nn.gem, geometry and gem_reference: gauges and transport, the kernel basis, the
 fast convolution against the per-edge reference, gauge and rotation equivariance, the regular
 nonlinearity, orientation sensitivity, geometry kept on the template, and the GEM-CNN's size."""
 
@@ -16,14 +16,14 @@ from conftest import ATOL64, assert_close32, assert_close64
 from wof_teach.augment import random_rotation
 from wof_teach.nn.gem import GEM_N_SAMPLES, GEMCNN, GEMConv, GEMLinear, GEMResBlock, RegularNonlinearity
 from wof_teach.nn.gem_kernel import kernel_basis, n_components, rotate_features, self_interaction_basis
-from wof_teach.nn.gem_geometry import (GemGeometry, anticlockwise_next, change_gauges,
+from wof_teach.nn.geometry import (GemGeometry, anticlockwise_next, change_gauges,
                                        compute_gem_geometry, gem_geometry, reference_neighbours,
                                        ring_weights, with_turned_gauges)
 from wof_teach.nn.gem_reference import gem_conv_reference
+from wof_teach.nn import geometry as geometry_module
 from wof_teach.nn.gat import GAT
 from wof_teach.priors import Mesh, cylinder, icosphere, tube
 
-gem_geometry_module = importlib.import_module("wof_teach.nn.gem_geometry")
 gem_module = importlib.import_module("wof_teach.nn.gem")
 PAPER_GEM_CNN_PARAMS = 86_200   # appendix A.3
 GEM_CNN_PARAMS = 84_625         # ours for 64 -> 1 (GEMCNN's docstring says why it differs)
@@ -230,8 +230,8 @@ def test_a_training_loop_on_one_template_computes_the_geometry_once(monkeypatch)
             return fn(*args, **kwargs)
         return wrapper
 
-    monkeypatch.setattr(gem_geometry_module, "compute_gem_geometry",
-                        counted("geometry", gem_geometry_module.compute_gem_geometry))
+    monkeypatch.setattr(geometry_module, "compute_gem_geometry",
+                        counted("geometry", geometry_module.compute_gem_geometry))
     monkeypatch.setattr(gem_module, "slot_turns", counted("operators", gem_module.slot_turns))
     template = icosphere(4)
     model = GEMCNN(4, 1, width=4)

@@ -16,7 +16,7 @@ from wof_teach.nn import (GEMUNet, change_multires_gauges, multires_geometry, un
                           with_turned_multires_gauges)
 from wof_teach.nn.gem import GEM_N_SAMPLES
 from wof_teach.nn.gem_kernel import rotate_features
-from wof_teach.nn.gem_geometry import gem_geometry
+from wof_teach.nn.geometry import gem_geometry
 from wof_teach.nn.pool import change_pool_gauges, pool, pool_geometry, unpool
 from wof_teach.priors import Mesh, cylinder, icosphere, tube
 

@@ -111,7 +111,7 @@ def check_transport_angle(fn: Callable[..., Any]) -> CheckResult:
     import torch
 
     from wof_teach import priors
-    from wof_teach.nn.gem_geometry import gem_geometry
+    from wof_teach.nn.geometry import gem_geometry
 
     f64 = torch.float64
     flat = (torch.tensor([[0.0, 0.0, 1.0]], dtype=f64), torch.tensor([[0.0, 1.0, 0.0]], dtype=f64),

@@ -9,7 +9,7 @@ from .boundary import BoundaryHead, BoundaryTerms, LocalEvidence
 from .encoder import SPHERE_BLOCKS, TUBE_BLOCKS, RayBlock, RayEncoder
 from .gat import GAT, GCN
 from .gem import GEMCNN, GEMConv, GEMResBlock, RegularNonlinearity
-from .gem_geometry import GemGeometry, change_gauges, gem_geometry, with_turned_gauges
+from .geometry import GemGeometry, change_gauges, gem_geometry, with_turned_gauges
 from .gem_reference import gem_conv_reference
 from .pool import PoolGeometry, pool, pool_geometry, unpool
 from .unet import (GEMUNet, MultiresGeometry, change_multires_gauges, multires_geometry, unet_levels,

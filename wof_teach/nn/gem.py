@@ -15,7 +15,7 @@ from torch import Tensor, nn
 
 from wof_teach.priors import Mesh
 
-from .gem_geometry import DEFAULT_N_RINGS, GemGeometry, gem_geometry
+from .geometry import DEFAULT_N_RINGS, GemGeometry, gem_geometry
 from .gem_kernel import n_components, self_interaction_basis, slot_groups, slot_to_output, slot_turns
 
 GEM_LAYERS, GEM_WIDTH = 3, 16  # appendix A.3 ("layers 3, width 16"; 84,625 parameters, see GEMCNN)

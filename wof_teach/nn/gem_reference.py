@@ -17,7 +17,7 @@ import torch
 from torch import Tensor
 
 from .gem import GEMConv, GEMLinear
-from .gem_geometry import GemGeometry
+from .geometry import GemGeometry
 from .gem_kernel import kernel_basis, rotate_features
 
 

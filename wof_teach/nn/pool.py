@@ -21,7 +21,7 @@ import torch
 from torch import Tensor
 
 from .gem_kernel import rotate_features
-from .gem_geometry import GemGeometry, rotate_onto
+from .geometry import GemGeometry, rotate_onto
 
 
 @dataclass(frozen=True, eq=False)  # eq=False: fields are tensors

@@ -23,7 +23,7 @@ from torch import Tensor, nn
 from wof_teach.priors import Mesh
 
 from .gem import GEM_MAX_ORDER, GEM_N_SAMPLES, GEM_WIDTH, GEMResBlock
-from .gem_geometry import DEFAULT_N_RINGS, GemGeometry, change_gauges, compute_gem_geometry, gem_geometry
+from .geometry import DEFAULT_N_RINGS, GemGeometry, change_gauges, compute_gem_geometry, gem_geometry
 from .pool import PoolGeometry, change_pool_gauges, pool, pool_geometry, unpool
 
 UNET_BLOCKS = (GEM_WIDTH, GEM_WIDTH)  # appendix A.3 "conv blocks [16, 16]" at every level
