@@ -104,12 +104,12 @@ def test_nearest_visible_baseline_by_hand():
 
 def test_resume_gives_the_same_result_as_not_stopping(tmp_path):
     straight = tiny_model()
-    log = pretrain.pretrain(straight, tiny_sources(), TINY_RUN, progress=False)
+    log = pretrain.fit_mae(straight, tiny_sources(), TINY_RUN, progress=False)
     path = tmp_path / "mae.pt"
     stopped = tiny_model()
-    pretrain.pretrain(stopped, tiny_sources(), replace(TINY_RUN, steps=2), path, progress=False)
+    pretrain.fit_mae(stopped, tiny_sources(), replace(TINY_RUN, steps=2), path, progress=False)
     resumed = tiny_model(seed=99)                                   # different start: the file must set it
-    log2 = pretrain.pretrain(resumed, tiny_sources(), TINY_RUN, path, resume=True, progress=False)
+    log2 = pretrain.fit_mae(resumed, tiny_sources(), TINY_RUN, path, resume=True, progress=False)
     for a, b in zip(straight.state_dict().values(), resumed.state_dict().values()):
         assert torch.equal(a, b)
     assert log2.losses == log.losses
@@ -119,9 +119,9 @@ def test_resume_gives_the_same_result_as_not_stopping(tmp_path):
 
 def test_resume_with_other_settings_names_file_and_field(tmp_path):
     path = tmp_path / "mae.pt"
-    pretrain.pretrain(tiny_model(), tiny_sources(), replace(TINY_RUN, steps=1), path, progress=False)
+    pretrain.fit_mae(tiny_model(), tiny_sources(), replace(TINY_RUN, steps=1), path, progress=False)
     with pytest.raises(ValueError) as err:
-        pretrain.pretrain(tiny_model(), tiny_sources(), replace(TINY_RUN, mask_ratio=0.5), path, resume=True)
+        pretrain.fit_mae(tiny_model(), tiny_sources(), replace(TINY_RUN, mask_ratio=0.5), path, resume=True)
     assert str(err.value) == f"{path}: cannot resume with different settings: mask_ratio=0.75 in the file, 0.5 now"
 
 
@@ -149,7 +149,7 @@ def ddp_worker(out_dir: str) -> None:
     torch.set_num_threads(1)
     dist.init_process_group("gloo")
     model = tiny_model(seed=dist.get_rank())       # different starts: DDP must broadcast rank 0's
-    pretrain.pretrain(model, tiny_sources(), replace(TINY_RUN, steps=3), progress=False)
+    pretrain.fit_mae(model, tiny_sources(), replace(TINY_RUN, steps=3), progress=False)
     torch.save(model.state_dict(), Path(out_dir) / f"rank{dist.get_rank()}.pt")
     dist.destroy_process_group()
 
@@ -165,7 +165,7 @@ def test_two_processes_end_identical_and_equal_one_process(tmp_path):
     assert run.returncode == 0, run.stderr[-3000:]
     ranks = [torch.load(tmp_path / f"rank{r}.pt", weights_only=True) for r in (0, 1)]
     single = tiny_model(seed=0)
-    pretrain.pretrain(single, tiny_sources(), replace(TINY_RUN, steps=3), progress=False)
+    pretrain.fit_mae(single, tiny_sources(), replace(TINY_RUN, steps=3), progress=False)
     for name, w in single.state_dict().items():
         assert torch.equal(ranks[0][name], ranks[1][name]), name
         # gloo's all-reduce sums the two halves' gradients in another order than one process does,

@@ -85,7 +85,7 @@ def main() -> None:
     config = replace(pretrain.TEACH, steps=args.steps, seed=args.seed)
     model = mae.SphereMAE(mae.get_config("teach"))
     n_params = sum(p.numel() for p in model.parameters())
-    log = pretrain.pretrain(model, sources, config)
+    log = pretrain.fit_mae(model, sources, config)
     print(f"pretraining: {config.steps} steps x {config.batch_size} views, {n_params / 1e6:.2f}M parameters, "
           f"{log.seconds / 60:.1f} min; loss {np.mean(log.losses[:20]):.4f} -> {np.mean(log.losses[-20:]):.4f}")
 

@@ -134,8 +134,8 @@ def pretrain(args: argparse.Namespace) -> int:
         sources = mae_pretrain.load_sources(folders, device=device)
         torch.manual_seed(config.seed)
         model = mae.SphereMAE(mae.get_config(config_name)).to(device)
-        log = mae_pretrain.pretrain(model, sources, config, out, resume=args.resume,
-                                    save_every=args.save_every, progress=not args.no_progress)
+        log = mae_pretrain.fit_mae(model, sources, config, out, resume=args.resume,
+                                   save_every=args.save_every, progress=not args.no_progress)
     finally:
         if torch.distributed.is_initialized():
             torch.distributed.destroy_process_group()

@@ -205,9 +205,9 @@ class PretrainLog(NamedTuple):
     seconds: float             # wall time of the steps run here
 
 
-def pretrain(model: mae.SphereMAE, sources: Sequence[RaySource], config: PretrainConfig,
-             out: str | Path | None = None, *, resume: bool = False, save_every: int = 100,
-             progress: bool = True) -> PretrainLog:
+def fit_mae(model: mae.SphereMAE, sources: Sequence[RaySource], config: PretrainConfig,
+            out: str | Path | None = None, *, resume: bool = False, save_every: int = 100,
+            progress: bool = True) -> PretrainLog:
     """Pretrain `model` in place; under torch.distributed every rank runs this with its own share.
 
     Rank r of W draws samples r*b .. (r+1)*b - 1 of each global batch (b = batch_size / W), each
