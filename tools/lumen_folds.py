@@ -266,16 +266,17 @@ def main() -> None:
     result = json.loads(out.read_text()) if args.merge and out.exists() else {"runs": [], "modes": {}}
     result["runs"].append(run)
     result["settings"] = run["settings"]
+    kept = {}                                     # (mode, model) -> the stored folds this run extends
     for mode, model in product(args.modes, args.models):
-        held = len(result["modes"].get(mode, {}).get(labels[model], [])) if args.first_fold else 0
-        if held != args.first_fold:
-            raise SystemExit(f"--first-fold {args.first_fold}: {out} holds {held} folds of {mode} "
-                             f"{labels[model]}; add folds right after the stored ones")
+        kept[mode, model] = list(result["modes"].get(mode, {}).get(labels[model], [])) if args.first_fold else []
+        if len(kept[mode, model]) != args.first_fold:
+            raise SystemExit(f"--first-fold {args.first_fold}: {out} holds {len(kept[mode, model])} folds of "
+                             f"{mode} {labels[model]}; add folds right after the stored ones")
     train_dirs = patch_folders(args.cache, TRAIN_COHORT_SEED, args.first_fold + args.folds)[args.first_fold:]
     test_dirs = patch_folders(args.cache, TEST_COHORT_SEED, args.n_test)
     for mode in args.modes:
         for model in args.models:
-            folds = list(result["modes"].get(mode, {}).get(labels[model], [])) if args.first_fold else []
+            folds = kept[mode, model]
             for i, train_dir in enumerate(train_dirs, start=args.first_fold):
                 folds.append({**run_fold(model, mode, train_dir, test_dirs, args, args.seed + i),
                               "commit": run["commit"]})
