@@ -301,3 +301,34 @@ def test_a_chapter_citation_links_to_the_bibliography(browser):
     assert cite.inner_text().startswith("He") and "2022" in cite.inner_text()
     assert "Masked autoencoders" in cite.locator("a[href*='bibliography.html#']").get_attribute("title")
     page.close()
+
+
+def _built_pages() -> list[str]:
+    """Every page of the built book, relative to _build/html (empty before a build: the test
+    below then fails on the missing book)."""
+    return sorted(str(p.relative_to(HTML)) for p in HTML.glob("**/*.html")
+                  if not any(part.startswith("_") for part in p.relative_to(HTML).parts))
+
+
+# Prose (outside code and outputs) whose text still looks like markdown table syntax.
+_RAW_TABLE_JS = """() => [...document.querySelectorAll('main p, main li')]
+    .map(e => e.innerText).filter(t => /\\|\\s*:?-{3,}/.test(t) || /^\\s*\\|.*\\|\\s*$/m.test(t))"""
+# Math that MathJax has not typeset (jupyter-book wraps every formula in a .math element).
+_UNTYPESET_JS = "() => [...document.querySelectorAll('.math')].filter(e => !e.querySelector('mjx-container')).length"
+
+
+@pytest.mark.parametrize("page_name", _built_pages() or ["book/intro.html"])
+def test_every_built_page_loads_offline_with_math_and_tables_rendered(browser, page_name):
+    """Issue 15: every page from disk: nothing requested off the machine (favicons included), no
+    script or console errors, every formula typeset, no markdown table left as raw pipes."""
+    page, log = _open(browser, _built(HTML / page_name).as_uri())
+    page.wait_for_load_state("load")
+    if page.locator(".math").count():
+        page.wait_for_function(f"() => ({_UNTYPESET_JS})() === 0", timeout=PAGE_TIMEOUT_MS)
+    raw_tables = page.evaluate(_RAW_TABLE_JS)
+    page.wait_for_timeout(300)
+    page.close()
+    assert log["remote"] == [] and log["failed"] == [], (page_name, log["remote"], log["failed"])
+    assert log["page_errors"] == [], (page_name, log["page_errors"])
+    assert [c for c in log["console"] if c[0] == "error"] == [], (page_name, log["console"])
+    assert raw_tables == [], f"{page_name}: markdown tables not rendered as tables: {raw_tables[:3]}"

@@ -67,7 +67,8 @@ class Case(NamedTuple):
 
     `view` picks the part of the answer this case is about (default: all of it). `known_wrong`
     holds (answer, diagnosis) pairs of plausible mistakes: an answer equal to one of them gets that
-    diagnosis instead of the generic hint.
+    diagnosis instead of the generic hint. A mistake may have another shape than `expected` (one
+    sample too few) or NaN where the right answer has none (0 / 0); the first that matches is named.
     """
 
     name: str
@@ -114,16 +115,28 @@ def _compare(case: Case, got: Any) -> str:
         got = got.detach().cpu().numpy()
     got = np.asarray(got, dtype=float)
     expected = np.asarray(case.expected, dtype=float)
+    if np.all(np.isfinite(got)) and _close(got, expected):
+        return ""
+    diagnosis = _known_mistake(case, got)
+    if diagnosis:
+        return f"case '{case.name}': {diagnosis}"
     if got.shape != expected.shape:
         return f"case '{case.name}': expected shape {expected.shape}, got {got.shape}. {case.hint}"
     if not np.all(np.isfinite(got)):
         return f"case '{case.name}': the answer contains NaN or inf. {case.hint}"
-    if not np.allclose(got, expected, rtol=RTOL, atol=ATOL_MM):
-        for wrong, diagnosis in case.known_wrong:
-            wrong = np.asarray(wrong, dtype=float)
-            if wrong.shape == got.shape and np.allclose(got, wrong, rtol=RTOL, atol=ATOL_MM):
-                return f"case '{case.name}': {diagnosis}"
-        worst = int(np.argmax(np.abs(got - expected).ravel()))
-        return (f"case '{case.name}': expected {expected.ravel()[worst]:.4f}, "
-                f"got {got.ravel()[worst]:.4f} at element {worst}. {case.hint}")
+    worst = int(np.argmax(np.abs(got - expected).ravel()))
+    return (f"case '{case.name}': expected {expected.ravel()[worst]:.4f}, "
+            f"got {got.ravel()[worst]:.4f} at element {worst}. {case.hint}")
+
+
+def _close(got: np.ndarray, wanted: np.ndarray) -> bool:
+    """Same shape and numerically close, NaN matching NaN (a known mistake may divide 0 by 0)."""
+    return got.shape == wanted.shape and np.allclose(got, wanted, rtol=RTOL, atol=ATOL_MM, equal_nan=True)
+
+
+def _known_mistake(case: Case, got: np.ndarray) -> str:
+    """The diagnosis of the first of the case's known mistakes that `got` equals, else ''."""
+    for wrong, diagnosis in case.known_wrong:
+        if _close(got, np.asarray(wrong, dtype=float)):
+            return diagnosis
     return ""

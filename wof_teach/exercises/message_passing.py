@@ -14,6 +14,41 @@ from .core import Case, CheckResult, checker, run_cases
 from .inputs import on_copies
 
 
+def _neighbour_sum(x: Any, source: Any, target: Any, self_loops: bool = False) -> tuple[Any, Any]:
+    """(V, C) sum of x[source] at each target and the (V,) number of edges into it (+1 each with
+    `self_loops`: the vertex itself counted as a neighbour)."""
+    import torch
+
+    total = (x.clone() if self_loops else torch.zeros_like(x)).index_add_(0, target, x[source])
+    count = torch.full((len(x),), float(self_loops), dtype=x.dtype).index_add_(
+        0, target, torch.ones(len(target), dtype=x.dtype))
+    return total, count
+
+
+def _mean_mistakes(x: Any, edge_index: Any) -> tuple[tuple[np.ndarray, str], ...]:
+    """(answer, diagnosis) for plausible wrong versions of mean_aggregation on these (torch) inputs."""
+    source, target = edge_index
+    total, count = _neighbour_sum(x, source, target)
+    backwards, back_count = _neighbour_sum(x, target, source)
+    looped, looped_count = _neighbour_sum(x, source, target, self_loops=True)
+    mistakes = (
+        (backwards / back_count.clamp(min=1)[:, None],
+         "messages went from edge_index[1] to edge_index[0]: row 0 holds the sources, row 1 the "
+         "targets that receive them."),
+        (total, "that is the sum over the incoming edges: divide it by each vertex's number of "
+                "incoming edges, counted over edge_index[1]."),
+        (total / back_count.clamp(min=1)[:, None],
+         "you divided by each vertex's number of outgoing edges (edge_index[0]); divide by its "
+         "incoming ones, counted over edge_index[1]."),
+        (looped / looped_count[:, None],
+         "you counted the vertex itself as well (a self-loop); average only the sources of its "
+         "incoming edges."),
+        (total / count[:, None], "a vertex with no incoming edges has count 0, and 0 / 0 is NaN: "
+                                 "divide by the count clamped to at least 1, count.clamp(min=1)."),
+    )
+    return tuple((answer.numpy(), diagnosis) for answer, diagnosis in mistakes)
+
+
 @checker
 def check_mean_aggregation(fn: Callable[..., Any]) -> CheckResult:
     """Check ``fn(x (V, C), edge_index (2, E)) -> (V, C)``: each target's mean over its sources.
@@ -24,9 +59,8 @@ def check_mean_aggregation(fn: Callable[..., Any]) -> CheckResult:
     import torch
 
     def ref(x, edge_index):
-        out = torch.zeros_like(x).index_add_(0, edge_index[1], x[edge_index[0]])
-        count = torch.zeros(len(x), dtype=x.dtype).index_add_(0, edge_index[1], torch.ones(edge_index.shape[1], dtype=x.dtype))
-        return out / count.clamp(min=1)[:, None]
+        total, count = _neighbour_sum(x, *edge_index)
+        return total / count.clamp(min=1)[:, None]
 
     path = torch.tensor([[0, 1, 1, 2], [1, 0, 2, 1]])                 # 0 - 1 - 2
     x = torch.tensor([[1.0], [10.0], [100.0]])
@@ -34,13 +68,17 @@ def check_mean_aggregation(fn: Callable[..., Any]) -> CheckResult:
     rng = torch.Generator().manual_seed(1)
     big = torch.randint(0, 20, (2, 60), generator=rng)
     xb = torch.randn(20, 3, generator=rng)
+
+    def case(name, args, expected, hint):
+        return Case(name, args, expected, hint, known_wrong=_mean_mistakes(*args))
+
     cases = [
-        Case("a path 0 - 1 - 2", (x, path), np.array([[10.0], [50.5], [10.0]]),
+        case("a path 0 - 1 - 2", (x, path), np.array([[10.0], [50.5], [10.0]]),
              "Vertex 1 averages its two neighbours (1 + 100) / 2; the ends see only vertex 1."),
-        Case("edges point from row 0 to row 1", (x, directed), np.array([[0.0], [0.0], [5.5]]),
+        case("edges point from row 0 to row 1", (x, directed), np.array([[0.0], [0.0], [5.5]]),
              "Messages flow from edge_index[0] (source) to edge_index[1] (target); a vertex with "
              "no incoming edge gets 0."),
-        Case("random graph, 3 channels", (xb, big), ref(xb, big).numpy(),
+        case("random graph, 3 channels", (xb, big), ref(xb, big).numpy(),
              "Use index_add_ over the targets for the sum and for the count, then divide."),
     ]
     return run_cases("mean_aggregation", on_copies(fn, ("x", "edge_index")), cases)

@@ -13,6 +13,47 @@ from .core import Case, CheckResult, checker, run_cases
 from .inputs import on_copies
 
 
+def _children(faces: Any, m_ab: Any, m_bc: Any, m_ca: Any) -> Any:
+    """(4F, 3) children of every face (a, b, c): its three corners' triangles, then the middle one."""
+    import torch
+
+    a, b, c = faces.unbind(dim=1)
+    return torch.stack([torch.stack([a, m_ab, m_ca], dim=1), torch.stack([b, m_bc, m_ab], dim=1),
+                        torch.stack([c, m_ca, m_bc], dim=1), torch.stack([m_ab, m_bc, m_ca], dim=1)],
+                       dim=1).reshape(-1, 3)
+
+
+def _subdivide_mistakes(vertices: Any, faces: Any) -> tuple[tuple[tuple[Any, Any], str], ...]:
+    """((vertices, faces), diagnosis) for plausible wrong versions of subdivide on these inputs."""
+    import torch
+
+    from wof_teach.priors import subdivide, unique_edges
+
+    new_v, new_f = subdivide(vertices, faces)
+    edges = unique_edges(faces)                                                    # (E, 2)
+    flat = torch.cat([vertices, 0.5 * (vertices[edges[:, 0]] + vertices[edges[:, 1]])])
+    sides = faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)                            # (3F, 2): ab, bc, ca
+    per_side = torch.cat([vertices, torch.nn.functional.normalize(
+        vertices[sides[:, 0]] + vertices[sides[:, 1]], dim=1)])                    # (V + 3F, 3)
+    side_faces = _children(faces, *(len(vertices) + torch.arange(len(sides)).reshape(-1, 3)).unbind(dim=1))
+    children = new_f.reshape(-1, 4, 3)                                             # (F, 4, 3)
+    inward = children.clone()
+    inward[:, 3] = children[:, 3][:, [0, 2, 1]]                                    # middle one reversed
+    return (
+        ((flat, new_f), "the midpoints (v_a + v_b) / 2 lie inside the sphere: divide each by its "
+                        "length, (v_a + v_b) / |v_a + v_b|."),
+        ((new_v, children[:, :3].reshape(-1, 3)),
+         "3F faces: each triangle splits into four, its three corner triangles *and* the middle "
+         "one (m_ab, m_bc, m_ca)."),
+        ((per_side, side_faces),
+         "one new vertex per edge, not per face side: an edge is shared by two faces, so add its "
+         "midpoint once (priors.unique_edges gives the 30 edges: 12 + 30 = 42 vertices)."),
+        ((new_v, inward.reshape(-1, 3)),
+         "some child triangles point inward: give every child its parent's corner order, "
+         "(a, m_ab, m_ca), (b, m_bc, m_ab), (c, m_ca, m_bc), and the middle one (m_ab, m_bc, m_ca)."),
+    )
+
+
 @checker
 def check_subdivide(fn: Callable[..., Any]) -> CheckResult:
     """Check ``fn(vertices (V, 3), faces (F, 3)) -> (vertices, faces)`` splits each triangle in four.
@@ -47,16 +88,21 @@ def check_subdivide(fn: Callable[..., Any]) -> CheckResult:
         return np.linalg.norm(np.asarray(out[0], dtype=float), axis=1)
 
     ref = subdivide(*args)
+    mistakes = _subdivide_mistakes(*args)
+
+    def case(name, expected, hint, view):
+        return Case(name, args, expected, hint, view, tuple((view(out), why) for out, why in mistakes))
+
     cases = [
-        Case("vertex and face counts", args, counts(ref),
+        case("vertex and face counts", counts(ref),
              "Level 1 has 12 + 30 = 42 vertices (one per edge) and 4 x 20 = 80 faces.", counts),
-        Case("old vertices first", args, old_first(ref),
+        case("old vertices first", old_first(ref),
              "Keep the 12 old vertices first and in order: that makes coarse-first ordering.", old_first),
-        Case("new vertices are edge midpoints on the sphere", args, new_sorted(ref),
+        case("new vertices are edge midpoints on the sphere", new_sorted(ref),
              "Each new vertex is (v_a + v_b) / |v_a + v_b| for an edge (a, b), one per edge.", new_sorted),
-        Case("faces point outward", args, np.array([1.0]),
+        case("faces point outward", np.array([1.0]),
              "Give each child triangle the corner order of its parent, e.g. (a, m_ab, m_ca).", outward),
-        Case("every vertex on the unit sphere", args, np.ones(42),
+        case("every vertex on the unit sphere", np.ones(42),
              "Project the midpoints back onto the sphere by normalising them.", norms),
     ]
     return run_cases("subdivide", on_copies(fn, ("vertices", "faces")), cases)

@@ -15,6 +15,33 @@ from .inputs import on_copies
 AIR_HU = -1024.0     # read outside the volume (wof_teach.raycast.AIR_HU)
 
 
+def _points(origins: Any, directions: Any, k: Any, step_mm: float) -> Any:
+    """(R, len(k), 3) positions origin + k * step_mm * direction (torch)."""
+    return origins[:, None] + step_mm * k.to(origins.dtype)[None, :, None] * directions[:, None]
+
+
+def _ray_points_mistakes(origins: Any, directions: Any, n_samples: int,
+                         step_mm: float) -> tuple[tuple[np.ndarray, str], ...]:
+    """(answer, diagnosis) for plausible wrong versions of ray_points_mm on these (torch) inputs."""
+    import torch
+
+    k = torch.arange(1, n_samples + 1)
+    mistakes = (
+        (_points(origins, directions, k - 1, step_mm),
+         "the samples start at the origin: k = 1..n_samples, so the first sample is one step out "
+         "(the origin itself is not sampled)."),
+        (_points(origins, directions, k, 1.0),
+         "multiply k by step_mm: sample k lies k * step_mm mm along the ray, not k mm."),
+        (_points(torch.zeros_like(origins), directions, k, step_mm),
+         "add the origin: the samples lie at origin + k * step_mm * direction, not around the "
+         "world's origin."),
+        (_points(origins, directions, k[:-1], step_mm),
+         "n_samples - 1 samples: k runs 1..n_samples inclusive, and arange stops before its end; "
+         "torch.arange(1, n_samples + 1) * step_mm (a float arange's length is not to be trusted)."),
+    )
+    return tuple((answer.numpy(), diagnosis) for answer, diagnosis in mistakes)
+
+
 @checker
 def check_ray_points(fn: Callable[..., Any]) -> CheckResult:
     """Check ``fn(origins (R, 3), directions (R, 3), n_samples, step_mm) -> (R, n_samples, 3)``.
@@ -25,8 +52,7 @@ def check_ray_points(fn: Callable[..., Any]) -> CheckResult:
     import torch
 
     def ref(o, d, n, s):
-        k = torch.arange(1, n + 1, dtype=o.dtype)
-        return o[:, None] + s * k[None, :, None] * d[:, None]
+        return _points(o, d, torch.arange(1, n + 1), s)
 
     rng = torch.Generator().manual_seed(0)
     o2 = torch.randn(2, 3, generator=rng, dtype=torch.float64)
@@ -36,10 +62,11 @@ def check_ray_points(fn: Callable[..., Any]) -> CheckResult:
     cases = [
         Case("one ray along x", (x, ex, 3, 0.5), np.array([[[0.5, 0, 0], [1.0, 0, 0], [1.5, 0, 0]]]),
              "Sample k sits at k * step_mm along the ray, k = 1..n_samples: 0.5, 1.0, 1.5 mm here "
-             "(not 0, 0.5, 1.0)."),
+             "(not 0, 0.5, 1.0).", known_wrong=_ray_points_mistakes(x, ex, 3, 0.5)),
         Case("two rays, four samples", (o2, d2, 4, 0.7), ref(o2, d2, 4, 0.7).numpy(),
              "The answer is (R, n_samples, 3) = (2, 4, 3): if you got (4, 2, 3), you swapped R and "
-             "n_samples; broadcast origins[:, None] with t[None, :, None] * directions[:, None]."),
+             "n_samples; broadcast origins[:, None] with t[None, :, None] * directions[:, None].",
+             known_wrong=_ray_points_mistakes(o2, d2, 4, 0.7)),
     ]
     return run_cases("ray_points_mm", on_copies(fn, ("origins", "directions", "n_samples", "step_mm")), cases)
 

@@ -11,30 +11,61 @@ import numpy as np
 from .core import Case, CheckResult, _scalar, checker, run_cases
 
 
+def _field(kernels: list[int], strides: list[int], start: int = 1, stride_first: bool = False,
+           last_stride_only: bool = False) -> int:
+    """Samples one output sees; the keywords make the plausible mistakes (a field starting at 0,
+    a layer's stride applied to its own taps, the jump taken as the previous stride alone)."""
+    field, jump = start, 1
+    for k, s in zip(kernels, strides):
+        if stride_first:
+            jump *= s
+        field += (k - 1) * jump
+        if not stride_first:
+            jump = s if last_stride_only else jump * s
+    return field
+
+
+def _field_mistakes(kernels: list[int], strides: list[int]) -> tuple[tuple[np.ndarray, str], ...]:
+    """(answer, diagnosis) for plausible wrong versions of receptive_field on these layers."""
+    mistakes = (
+        (_field(kernels, [1] * len(kernels)),
+         "the strides were ignored: after a stride s every later layer's step (the jump) spans s "
+         "times as many input samples."),
+        (_field(kernels, strides, start=0),
+         "one short: start the field at 1 (an output sees 1 sample before any layer), so a 3-tap "
+         "kernel sees 3 samples, not 2."),
+        (_field(kernels, strides, stride_first=True),
+         "a layer's stride spaces the taps of the *later* layers, not its own: widen by "
+         "(k - 1) * jump first, then multiply the jump by s."),
+        (_field(kernels, strides, last_stride_only=True),
+         "the jump is the product of *all* earlier strides, not the last one alone: after two "
+         "stride-2 layers one step spans 4 input samples."),
+    )
+    return tuple((np.array(float(answer)), diagnosis) for answer, diagnosis in mistakes)
+
+
 @checker
 def check_receptive_field(fn: Callable[..., Any]) -> CheckResult:
     """Check ``fn(kernels: list[int], strides: list[int]) -> int``: input samples one output sees.
 
     Each layer widens the field by (kernel - 1) times the product of all earlier strides.
     """
-    def ref(kernels, strides):
-        field, jump = 1, 1
-        for k, s in zip(kernels, strides):
-            field += (k - 1) * jump
-            jump *= s
-        return field
-
     encoder_layers = ([3, 3, 3] * 7, [1, 1, 2] * 7)
+
+    def case(name, args, expected, hint):
+        return Case(name, args, expected, hint, known_wrong=_field_mistakes(*args))
+
     cases = [
-        Case("one 3-tap convolution", ([3], [1]), np.array(3.0), "A kernel of 3 sees 3 samples."),
-        Case("two 3-tap convolutions", ([3, 3], [1, 1]), np.array(5.0),
+        case("one 3-tap convolution", ([3], [1]), np.array(3.0), "A kernel of 3 sees 3 samples."),
+        case("two 3-tap convolutions", ([3, 3], [1, 1]), np.array(5.0),
              "Stacking adds (kernel - 1) = 2 samples per layer: 3, then 5."),
-        Case("a stride before a convolution", ([3, 3], [2, 1]), np.array(7.0),
+        case("a stride before a convolution", ([3, 3], [2, 1]), np.array(7.0),
              "After a stride of 2, each step of the next layer spans 2 input samples: 3 + 2 * 2 = 7."),
-        Case("the sphere RayEncoder", encoder_layers, np.array(float(ref(*encoder_layers))),
+        case("the sphere RayEncoder", encoder_layers, np.array(float(_field(*encoder_layers))),
              "Multiply the running 'jump' by every stride, and widen by (k - 1) * jump per layer."),
     ]
-    return run_cases("receptive_field", lambda k, s: np.array(float(fn(k, s))), cases)
+    # The reader gets fresh lists every call, so a list changed by one call cannot spoil the next.
+    return run_cases("receptive_field", lambda k, s: np.array(float(fn(list(k), list(s)))), cases)
 
 
 @checker

@@ -90,6 +90,35 @@ def check_paint_layer(fn: Callable[..., Any]) -> CheckResult:
     return run_cases("paint_layer", on_copies(fn, ("image_hu", "sdf_mm")), cases)
 
 
+def _narrowing(arc_mm: np.ndarray, center_mm: float, half_mm: float, severity: float,
+               power: int = 2, bounded: bool = True) -> np.ndarray:
+    """severity * cos^power(pi u / 2), u = (arc - center) / half_mm: the radius lost (0 outside
+    |u| < 1 when `bounded`); the keywords make the plausible mistakes."""
+    u = (np.asarray(arc_mm, dtype=float) - center_mm) / half_mm
+    bump = np.cos(np.pi * u / 2) ** power
+    return severity * (np.where(np.abs(u) < 1, bump, 0.0) if bounded else bump)
+
+
+def _stenosis_mistakes(arc_mm: np.ndarray, center_mm: float, length_mm: float,
+                       severity: float) -> tuple[tuple[np.ndarray, str], ...]:
+    """(answer, diagnosis) for plausible wrong versions of stenosis_profile on these inputs."""
+    half = length_mm / 2
+    return (
+        (1 - _narrowing(arc_mm, center_mm, length_mm, severity),
+         "the narrowing came out twice as long: u = (a - a0) / (L / 2) reaches +-1 at the ends, "
+         "L / 2 from the centre (you divided by L)."),
+        (_narrowing(arc_mm, center_mm, half, severity),
+         "you returned the part of the radius that is lost, s cos^2(pi u / 2); the factor is what "
+         "remains, 1 - s cos^2(pi u / 2) (1 far away)."),
+        (1 - _narrowing(arc_mm, center_mm, half, severity, power=1),
+         "square the cosine: 1 - s cos^2(pi u / 2), so half-way up the shoulder cos^2(pi / 4) = 0.5 "
+         "of the severity remains."),
+        (1 - _narrowing(arc_mm, center_mm, half, severity, bounded=False),
+         "outside the narrowing (|u| >= 1) the factor is 1, but cos^2 repeats: keep the bump to "
+         "|u| < 1 with np.where."),
+    )
+
+
 @checker
 def check_stenosis_profile(fn: Callable[..., Any]) -> CheckResult:
     """Check ``fn(arc_mm (N,), center_mm, length_mm, severity) -> (N,) radius factor``.
@@ -99,16 +128,19 @@ def check_stenosis_profile(fn: Callable[..., Any]) -> CheckResult:
     u = (arc - center) / (length / 2) inside the narrowing and 1 outside.
     """
     arc = np.linspace(0.0, 40.0, 401)                                    # 0.1 mm steps
+
+    def case(name, args, expected, hint):
+        return Case(name, args, expected, hint, known_wrong=_stenosis_mistakes(*args))
+
     cases = [
-        Case("no narrowing far away", (np.array([0.0, 5.0, 35.0]), 20.0, 8.0, 0.7), np.ones(3),
+        case("no narrowing far away", (np.array([0.0, 5.0, 35.0]), 20.0, 8.0, 0.7), np.ones(3),
              "Outside center +- length / 2 the lumen keeps its full radius (factor 1)."),
-        Case("70 % at the centre", (np.array([20.0]), 20.0, 8.0, 0.7), np.array([0.3]),
+        case("70 % at the centre", (np.array([20.0]), 20.0, 8.0, 0.7), np.array([0.3]),
              "A 70 % diameter stenosis leaves 1 - 0.7 = 0.3 of the radius at its narrowest point."),
-        Case("half-way up the shoulder", (np.array([18.0, 22.0]), 20.0, 8.0, 0.7),
+        case("half-way up the shoulder", (np.array([18.0, 22.0]), 20.0, 8.0, 0.7),
              np.array([1 - 0.7 * 0.5, 1 - 0.7 * 0.5]),
              "Half-way between the centre and the end, cos^2(pi/4) = 0.5 of the severity remains."),
-        Case("whole vessel", (arc, 12.5, 6.0, 0.55),
-             1 - 0.55 * np.where(np.abs(arc - 12.5) < 3.0, np.cos(np.pi * (arc - 12.5) / 6.0) ** 2, 0.0),
+        case("whole vessel", (arc, 12.5, 6.0, 0.55), 1 - _narrowing(arc, 12.5, 3.0, 0.55),
              "Work on the whole (N,) array at once; use np.where for inside/outside."),
     ]
     checked = on_copies(fn, ("arc_mm", "center_mm", "length_mm", "severity"))
