@@ -24,9 +24,9 @@ import torch
 from timing import median_ms
 
 from wof_teach import priors
-from wof_teach.augment import random_rotation
 from wof_teach.nn import GAT, GEMCNN, GEMConv, GEMUNet, gem_geometry
 from wof_teach.nn.gem import slot_operator
+from wof_teach.nn.invariance import relabel_rotation_change
 from wof_teach.priors import Mesh
 
 PAPER_CPU_S = {("GAT", "icosphere", 4): 0.061, ("GEM-CNN", "icosphere", 4): 0.129,
@@ -67,13 +67,7 @@ def gauge_change(seed: int) -> float:
     torch.manual_seed(seed)
     mesh, model = priors.icosphere(3), GEMCNN(IN_CHANNELS, 1)
     x = torch.randn(mesh.n_vertices, IN_CHANNELS, generator=generator)
-    perm = torch.randperm(mesh.n_vertices, generator=generator)
-    rotation = random_rotation(generator).float()
-    relabelled = mesh.permute(perm)
-    moved = Mesh(relabelled.vertices @ rotation.T, relabelled.faces)
-    with torch.no_grad():
-        y, y_moved = model(x, mesh)[perm], model(x[perm], moved)
-    return float((y_moved - y).norm() / y.norm())
+    return relabel_rotation_change(model, mesh, x, generator)
 
 
 def priors_table(models: dict, repeat: int) -> None:

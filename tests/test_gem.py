@@ -21,6 +21,7 @@ from wof_teach.nn.geometry import (GemGeometry, anticlockwise_next, change_gauge
                                        ring_weights, with_turned_gauges)
 from wof_teach.nn.gem_reference import gem_conv_reference
 from wof_teach.nn import geometry as geometry_module
+from wof_teach.nn import invariance as nn_invariance
 from wof_teach.nn.gat import GAT
 from wof_teach.priors import Mesh, cylinder, icosphere, tube
 
@@ -569,13 +570,7 @@ def relabel_rotation_change(seed: int) -> float:
     torch.manual_seed(seed)
     mesh, model = icosphere(3), GEMCNN(RAY_EMBEDDING, 1)
     x = torch.randn(mesh.n_vertices, RAY_EMBEDDING, generator=generator)
-    perm = torch.randperm(mesh.n_vertices, generator=generator)
-    rotation = random_rotation(generator).float()
-    relabelled = mesh.permute(perm)
-    moved = Mesh(relabelled.vertices @ rotation.T, relabelled.faces)
-    with torch.no_grad():
-        y, y_moved = model(x, mesh)[perm], model(x[perm], moved)
-    return float((y_moved - y).norm() / y.norm())
+    return nn_invariance.relabel_rotation_change(model, mesh, x, generator)
 
 
 def test_relabelling_and_rotating_the_mesh_barely_changes_the_gem_cnn():
