@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 import torch
 
@@ -66,3 +68,31 @@ def test_view_rays_turn_directions_and_move_the_seed():
 def test_bad_ranges_are_named(kwargs, message):
     with pytest.raises(ValueError, match=message):
         augment.ViewRanges(**kwargs)
+
+
+def test_sine_warp_moves_points_along_its_axis_by_hand():
+    warp = augment.SineWarp(torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64), 5.0, 100.0, math.pi / 2)
+    points = torch.tensor([[3.0, 4.0, 0.0], [3.0, 4.0, 25.0], [0.0, 0.0, 50.0]], dtype=torch.float64)
+    # z = 0: sin(pi/2) = 1 -> +5; z = 25: sin(pi) = 0; z = 50: sin(3 pi/2) = -1 -> -5; x, y kept
+    torch.testing.assert_close(warp(points), torch.tensor([[3.0, 4.0, 5.0], [3.0, 4.0, 25.0], [0.0, 0.0, 45.0]],
+                                                          dtype=torch.float64))
+
+
+def test_warp_draws_come_last_and_stay_within_their_ranges():
+    plain = augment.ViewRanges(gain_range=(0.8, 1.2), offset_hu=10.0)
+    warped = augment.ViewRanges(gain_range=(0.8, 1.2), offset_hu=10.0, warp_mm=6.0, warp_wavelength_mm=(80.0, 160.0))
+    gen_a, gen_b = torch.Generator().manual_seed(7), torch.Generator().manual_seed(7)
+    for _ in range(50):
+        a, b = augment.draw_view(plain, gen_a), augment.draw_view(warped, gen_b)
+        assert a.warp is None and b.warp is not None
+        assert torch.equal(a.rotation, b.rotation) and a.scale == b.scale and a.gain == b.gain
+        assert 0 <= b.warp.amplitude_mm <= 6.0 and 80.0 <= b.warp.wavelength_mm <= 160.0
+        assert float(b.warp.axis.norm()) == pytest.approx(1.0)
+        gen_a = torch.Generator().manual_seed(int(torch.randint(0, 2**31, (1,), generator=gen_b)))
+        gen_b = torch.Generator().manual_seed(int(gen_a.initial_seed()))
+
+
+def test_a_warp_that_would_fold_space_is_refused():
+    with pytest.raises(ValueError, match="folds space"):
+        augment.ViewRanges(warp_mm=10.0, warp_wavelength_mm=(40.0, 80.0))    # slope 2 pi 10 / 40 = 1.57
+    augment.ViewRanges(warp_mm=6.0, warp_wavelength_mm=(80.0, 160.0))        # 0.47: allowed

@@ -246,3 +246,85 @@ def test_nested_lv_radii_have_zero_thickness_through_the_valve_plane(heart_subje
     assert np.abs(m_inner.radii_mm.numpy() - inner).max() < half_voxel
     apical = ~through_base & (dirs @ phantom.heart.lv_frame[:, 0] > 0.3)
     assert np.abs(m_outer.radii_mm.numpy()[apical] - outer[apical]).max() < half_voxel
+
+
+def _sine_warp_numpy(pts: np.ndarray, axis: np.ndarray, amplitude: float, wavelength: float,
+                     phase: float) -> np.ndarray:
+    """The warp written out in numpy: x + A sin(2 pi (a . x) / L + phi) a."""
+    return pts + amplitude * np.sin(2 * np.pi * (pts @ axis) / wavelength + phase)[..., None] * axis
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_warped_samples_equal_map_coordinates_at_the_warped_points(seed):
+    """RayCaster.sample(..., warp) reads the image at warp(point), checked against scipy at the
+    same points (computed here in numpy), on rotated anisotropic affines."""
+    from wof_teach.augment import SineWarp
+
+    rng = np.random.default_rng(seed)
+    volume = rng.normal(0.0, 300.0, size=(23, 19, 17))
+    affine = _random_affine(rng)
+    center_mm = affine[:3, :3] @ (np.array(volume.shape) / 2) + affine[:3, 3]
+    origins, directions = center_mm + rng.normal(0, 3, size=(40, 3)), _unit(rng, 40)
+    axis = _unit(rng, 1)[0]
+    warp = SineWarp(torch.tensor(axis), 2.5, 20.0, 0.7)
+    caster = raycast.RayCaster(torch.tensor(volume), torch.tensor(affine), fill=-1024.0)
+    got = caster.sample(torch.tensor(origins), torch.tensor(directions), 30, 0.7, warp)
+    pts = origins[:, None] + 0.7 * np.arange(1, 31)[None, :, None] * directions[:, None]  # (R, S, 3)
+    moved = _sine_warp_numpy(pts, axis, 2.5, 20.0, 0.7).reshape(-1, 3)
+    ijk = np.linalg.solve(affine[:3, :3], (moved - affine[:3, 3]).T)
+    ref = map_coordinates(volume, ijk, order=1, mode="grid-constant", cval=-1024.0, prefilter=False)
+    np.testing.assert_allclose(got.numpy().ravel(), ref, atol=1e-3)
+    assert not np.allclose(got.numpy(), caster.sample(torch.tensor(origins), torch.tensor(directions),
+                                                      30, 0.7).numpy(), atol=1.0)      # it did move
+
+
+def test_exit_through_a_warp_is_where_the_warped_ray_leaves_the_ball():
+    """A ball of radius 20 mm at the origin, a warp along x: the ray along +x leaves where
+    x + A sin(2 pi x / L + phi) = 20, solved here by bisection (closed form has none)."""
+    from scipy.optimize import brentq
+
+    from wof_teach.augment import SineWarp
+
+    ijk = np.stack(np.meshgrid(*[np.arange(81.0)] * 3, indexing="ij"), axis=-1)
+    affine = np.diag([0.5, 0.5, 0.5, 1.0])
+    affine[:3, 3] = -20.0                                             # voxel 40 at the origin
+    ball = (np.linalg.norm(ijk * 0.5 - 20.0, axis=-1) <= 20.0).astype(np.float32)
+    mask = raycast.RayCaster(torch.tensor(ball), torch.tensor(affine), fill=0.0)
+    amplitude, wavelength, phase = 3.0, 60.0, 0.4
+    warp = SineWarp(torch.tensor([1.0, 0.0, 0.0], dtype=torch.float64), amplitude, wavelength, phase)
+    origin, direction = torch.zeros(1, 3, dtype=torch.float64), torch.tensor([[1.0, 0.0, 0.0]], dtype=torch.float64)
+    got = float(raycast.exit_radii(mask, origin, direction, 40.0, 0.125, warp=warp)[0])
+    exact = brentq(lambda x: x + amplitude * np.sin(2 * np.pi * x / wavelength + phase) - 20.0, 5.0, 35.0)
+    plain = float(raycast.exit_radii(mask, origin, direction, 40.0, 0.125)[0])
+    # half a 0.5 mm voxel of the binary ball, stretched by the warp's slope (up to 1 / (1 - 0.31))
+    assert got == pytest.approx(exact, abs=0.4) and plain == pytest.approx(20.0, abs=0.3)
+    assert abs(exact - 20.0) > 2.0                                    # the case tells the two apart
+
+
+def test_a_warped_lv_view_reads_its_targets_where_the_exact_warped_cavity_ends(heart_subject):
+    """train.view_batch with a SineWarp: the LV task's r_in, read off the voxel masks through the
+    warp, equals the exact exit of the phantom's implicit cavity composed with the same warp
+    (written here in numpy), ray by ray; and the warp moved the answers by millimetres."""
+    from wof_teach import augment, train
+    from wof_teach.priors import icosphere
+    from wof_teach.tasks import get_task
+
+    subject, phantom = heart_subject
+    task = get_task("lv-myo")
+    scan = train.training_scan(subject, task)
+    axis = phantom.heart.lv_frame[:, 0]                               # along the LV's long axis
+    warp = augment.SineWarp(torch.tensor(axis), 6.0, 90.0, 1.1)
+    view = augment.IDENTITY_VIEW._replace(warp=warp)
+    config = train.FitConfig(level=3)
+    directions = icosphere(3, dtype=torch.float64).vertices
+    _, target, _ = train.view_batch(scan, task, directions, view, config, torch.Generator())
+    _, plain, _ = train.view_batch(scan, task, directions, augment.IDENTITY_VIEW, config, torch.Generator())
+    cavity = phantom.build_heart().lv_cavity.sdf
+    seed = subject.landmarks_mm["lv_center"]
+    exact = raycast.radii_from_implicit(lambda p: cavity(_sine_warp_numpy(p, axis, 6.0, 90.0, 1.1)), seed,
+                                        directions.numpy(), 120.0)
+    err_vox = np.abs(target[:, 0].numpy() - exact) / subject.spacing_mm.max()
+    # half a voxel across the surface, stretched by the warp's slope (2 pi 6 / 90 = 0.42) and
+    # by grazing rays
+    assert np.percentile(err_vox, 99) < 1.0 and np.median(err_vox) < 0.3, np.percentile(err_vox, [50, 99])
+    assert np.abs(plain[:, 0].numpy() - target[:, 0].numpy()).max() > 3.0

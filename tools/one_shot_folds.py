@@ -36,7 +36,8 @@ import torch
 from data_synth.cohort import subject_seeds, write_subject
 from wof_teach import io, metrics, train, voxel_cnn
 from wof_teach.evaluate import score_masks
-from wof_teach.pipeline import DEFAULT_LEVEL, DEFAULTS, HARMONIC_MM, default_config, default_spec, fit_model
+from wof_teach.pipeline import (DEFAULT_LEVEL, DEFAULTS, HARMONIC_MM, WARP_MM, default_config, default_spec,
+                                fit_model)
 from wof_teach.priors import icosphere
 from wof_teach.tasks import get_task
 
@@ -86,9 +87,10 @@ def run_record(args: argparse.Namespace) -> dict:
 
 def model_name(defaults) -> str:
     """A fold table's row name for pipeline.FitDefaults: graph:encoder, then :head unless linear,
-    then :harmonic when the prediction's harmonic filter is on."""
-    head = "" if defaults.head == "linear" and not defaults.harmonic_mm else f":{defaults.head}"
-    return f"{defaults.graph}:{defaults.encoder}{head}" + (":harmonic" if defaults.harmonic_mm else "")
+    then :harmonic when the prediction's harmonic filter is on and :warp when the views are warped."""
+    extras = [name for name, on in (("harmonic", defaults.harmonic_mm), ("warp", defaults.warp_mm)) if on]
+    head = "" if defaults.head == "linear" and not extras else f":{defaults.head}"
+    return f"{defaults.graph}:{defaults.encoder}{head}" + "".join(f":{e}" for e in extras)
 
 
 def phantom_folders(cache: Path, style: str, cohort_seed: int, n: int, spacing_mm: float | None) -> list[Path]:
@@ -122,13 +124,14 @@ def run_fold(task_name: str, model: str, train_dir: Path, test_dirs: list[Path],
         return run_voxel_fold(task, train_dir, test_dirs, args, seed)
     parts = model.split(":")                                    # e.g. gat:conv:boundary:harmonic
     graph, encoder = parts[:2]
-    head, filters = (parts[2] if len(parts) > 2 else "linear"), (parts[3] if len(parts) > 3 else "")
-    if filters not in ("", "harmonic"):
-        raise SystemExit(f"--models {model}: the fourth part may only be 'harmonic'")
+    head, extras = (parts[2] if len(parts) > 2 else "linear"), parts[3:]
+    if not set(extras) <= {"harmonic", "warp"}:
+        raise SystemExit(f"--models {model}: the parts after the head may only be 'harmonic' and 'warp'")
     spec = default_spec(task, level=args.level, graph=graph, encoder=encoder, head=head)
     config = default_config(task, level=args.level, seed=seed, steps=args.steps,
                             intensity=None if args.intensity == "default" else args.intensity == "on",
-                            harmonic_mm=HARMONIC_MM if filters == "harmonic" else 0.0)
+                            harmonic_mm=HARMONIC_MM if "harmonic" in extras else 0.0,
+                            warp_mm=WARP_MM if "warp" in extras else 0.0)
     train_subject = io.load_subject(train_dir)
     net, config, log = fit_model(task, [train_subject], spec, config)
     template = icosphere(args.level)
@@ -148,7 +151,8 @@ def run_fold(task_name: str, model: str, train_dir: Path, test_dirs: list[Path],
     fold = {"train": train_dir.name, "model": model, "seed": seed, "fit_seconds": log.seconds,
             "predict_seconds_per_subject": seconds, "final_loss_mm": float(np.mean(log.losses[-10:])),
             "own_scan": own, "test": tests, "trivial": trivial, "mesh_checks": checks,
-            "test_subjects": [d.name for d in test_dirs], "harmonic_degrees": list(config.harmonic_degrees)}
+            "test_subjects": [d.name for d in test_dirs], "harmonic_degrees": list(config.harmonic_degrees),
+            "warp_mm": config.warp_mm}
     if unfiltered:                    # what the filter adds
         fold["test_unfiltered"] = unfiltered
     return fold
@@ -231,8 +235,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--task", default="pericardium", choices=["pericardium", "lv-myo"])
     parser.add_argument("--styles", nargs="+", default=["fatty", "lean"], help="data_synth phantom styles")
-    parser.add_argument("--models", nargs="+", help="graph:encoder[:head], e.g. gem-unet:mae (the linear "
-                        "read-out) or gat:conv:boundary (default: the task's default), or "
+    parser.add_argument("--models", nargs="+", help="graph:encoder[:head[:extra ...]], e.g. gem-unet:mae (the "
+                        "linear read-out), gat:conv:boundary, gat:conv:boundary:harmonic (the prediction's "
+                        "harmonic filter) or gem-unet:mae:boundary:warp (training views through "
+                        "augment.SineWarp) (default: the task's default), or "
                         f"{VOXEL_CNN} for the one-shot 3D U-Net baseline")
     parser.add_argument("--folds", type=int, default=5)
     parser.add_argument("--n-test", type=int, default=10)

@@ -45,6 +45,7 @@ class FitDefaults:
     steps: int = train.PAPER_WARMUP + cycles_steps(train.PAPER_T0, train.PAPER_T_MULT, train.PAPER_CYCLES)
     intensity: bool = False          # add INTENSITY_DRAWS to the paper's augmentation
     harmonic_mm: float = 0.0         # train.FitConfig.harmonic_mm: the harmonic filter's threshold
+    warp_mm: float = 0.0             # train.FitConfig.warp_mm: the views' sine warp (WARP_MM or 0)
 
 
 # The harmonic filter's threshold, mm (train.FitConfig.harmonic_mm; sphere_functions): a radius
@@ -60,6 +61,16 @@ HARMONIC_MM = 3.0
 # up to 15 HU. Without them an LV fit on a scan with 360 HU blood put the endocardium ~25 mm
 # outside the wall on every ray of test scans with 470-480 HU blood (3 of 5 unseen phantoms).
 INTENSITY_DRAWS = dict(gain_range=(0.75, 1.35), offset_hu=30.0, noise_hu=15.0)
+
+# Shape draws (not in the paper; an option, off in every default): every training view read
+# through an augment.SineWarp of amplitude up to WARP_MM and wavelength 80-160 mm (slope at most
+# 0.47), so one training scan shows the network LVs of other proportions (a zoom keeps them).
+# Measured for the LV (default fit on fatty fold 0's phantom, the development cohort of
+# HARMONIC_MM, one seed), without -> with: cavity fatty DSC 0.947 -> 0.931, HD95 3.85 -> 5.31 mm;
+# lean 0.879 -> 0.878, 7.97 -> 7.25 mm; myocardium fatty 0.898 -> 0.887, 3.51 -> 3.78 mm; lean
+# 0.740 -> 0.784, 8.76 -> 6.60 mm. The network still puts the valve plane at a near-fixed
+# distance instead of reading it, now a worse one on the training style: not adopted.
+WARP_MM = 6.0
 
 # Measured on data_synth phantoms (one training scan, unseen ones, level 3, appendix A.3; the
 # numbers are in results/ and the closing notes of issue 12). With the paper's linear read-out,
@@ -110,8 +121,8 @@ def default_config(task: SphereTask, *, level: int = DEFAULT_LEVEL, seed: int = 
     defaults = DEFAULTS[task.name]
     use_intensity = defaults.intensity if intensity is None else intensity
     return paper_config(task, level=level, seed=seed, steps=steps or defaults.steps,
-                        **{"harmonic_mm": defaults.harmonic_mm, **(INTENSITY_DRAWS if use_intensity else {}),
-                           **changes})
+                        **{"harmonic_mm": defaults.harmonic_mm, "warp_mm": defaults.warp_mm,
+                           **(INTENSITY_DRAWS if use_intensity else {}), **changes})
 
 
 class FitResult(NamedTuple):

@@ -62,7 +62,8 @@ class RayCaster:
         self._shifted = (volume - self.fill)[:, None]                            # (B, 1, I, J, K)
         self._world_to_grid = _world_to_grid(affine, self.shape)                 # (B, 3, 4)
 
-    def sample(self, origins: Tensor, directions: Tensor, n_samples: int, step_mm: float) -> Tensor:
+    def sample(self, origins: Tensor, directions: Tensor, n_samples: int, step_mm: float,
+               warp: Callable[[Tensor], Tensor] | None = None) -> Tensor:
         """Intensities at origin + k * step_mm * direction, k = 1..n_samples.
 
         Args:
@@ -70,6 +71,8 @@ class RayCaster:
             directions: (R, 3) unit vectors, world frame (or (B, R, 3)).
             n_samples: points per ray.
             step_mm: spacing between points, mm.
+            warp: where to read instead of each point: (..., 3) world mm -> (..., 3) world mm
+                (e.g. augment.SineWarp); None reads the points themselves.
 
         Returns:
             (R, n_samples) trilinear samples (or (B, R, n_samples)), in the volume's dtype.
@@ -77,10 +80,14 @@ class RayCaster:
         origins, directions = self._check_rays(origins, directions, n_samples, step_mm)
         dtype = self._shifted.dtype
         m = self._world_to_grid.to(dtype)                                         # (B, 3, 4)
-        g0 = torch.einsum("bij,brj->bri", m[:, :, :3], origins.to(dtype)) + m[:, None, :, 3]   # (B, R, 3)
-        gd = torch.einsum("bij,brj->bri", m[:, :, :3], directions.to(dtype)) * step_mm         # (B, R, 3)
-        k = torch.arange(1, n_samples + 1, dtype=dtype, device=g0.device)                      # (S,)
-        grid = torch.addcmul(g0[:, :, None], k[None, None, :, None], gd[:, :, None])          # (B, R, S, 3)
+        k = torch.arange(1, n_samples + 1, dtype=dtype, device=origins.device)                 # (S,)
+        if warp is None:    # in grid coordinates directly: one multiply-add per sample
+            g0 = torch.einsum("bij,brj->bri", m[:, :, :3], origins.to(dtype)) + m[:, None, :, 3]   # (B, R, 3)
+            gd = torch.einsum("bij,brj->bri", m[:, :, :3], directions.to(dtype)) * step_mm         # (B, R, 3)
+            grid = torch.addcmul(g0[:, :, None], k[None, None, :, None], gd[:, :, None])          # (B, R, S, 3)
+        else:
+            points = origins[:, :, None] + (k * step_mm)[None, None, :, None].to(origins) * directions[:, :, None]
+            grid = torch.einsum("bij,brsj->brsi", m[:, :, :3], warp(points).to(dtype)) + m[:, None, None, :, 3]
         out = _grid_sample_parallel(self._shifted, grid)                                       # (B, R, S)
         out = out + self.fill
         return out if self.batched else out[0]
@@ -313,7 +320,7 @@ def radii_from_mask(mask: Tensor, affine: Tensor, origins: Tensor, directions: T
 
 
 def exit_radii(mask: RayCaster, origins: Tensor, directions: Tensor, max_mm: float,
-               step_mm: float, *, which: str = "last") -> Tensor:
+               step_mm: float, *, which: str = "last", warp: Callable[[Tensor], Tensor] | None = None) -> Tensor:
     """Where each ray last (or first) leaves a mask: the training target of an augmented view, mm.
 
     Unlike `radii_from_mask` this never raises: a seed moved out of the structure, or a zoomed
@@ -332,6 +339,7 @@ def exit_radii(mask: RayCaster, origins: Tensor, directions: Tensor, max_mm: flo
         which: "last" (the sphere tasks: a star-shaped structure seen from inside) or "first"
             (the lumen: a ray that leaves its vessel and enters another is not followed; a ray
             that is still inside at max_mm gets max_mm either way).
+        warp: the view's warp (RayCaster.sample): the mask is read where the view's image is.
 
     Returns:
         (R,) radii in [0, max_mm], float64.
@@ -342,7 +350,7 @@ def exit_radii(mask: RayCaster, origins: Tensor, directions: Tensor, max_mm: flo
     origins = torch.as_tensor(origins, dtype=torch.float64)
     directions = torch.as_tensor(directions, dtype=torch.float64)
     # start one step behind the origin so that sample 0 is the origin itself (t = 0)
-    values = mask.sample(origins - step_mm * directions, directions, n + 1, step_mm).double()   # (R, n+1)
+    values = mask.sample(origins - step_mm * directions, directions, n + 1, step_mm, warp).double()   # (R, n+1)
     inside = values >= MASK_LEVEL                                                          # (R, n+1)
     falls = inside[:, :-1] & ~inside[:, 1:]                                                # (R, n): k -> k+1 leaves
     if which == "first":

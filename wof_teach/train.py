@@ -64,6 +64,8 @@ class FitConfig:
     gain_range: tuple[float, float] = (1.0, 1.0)    # intensity draws (augment.ViewRanges; not in the paper)
     offset_hu: float = 0.0
     noise_hu: float = 0.0
+    warp_mm: float = 0.0                # shape draws (augment.SineWarp; not in the paper): amplitude, mm
+    warp_wavelength_mm: tuple[float, float] = (80.0, 160.0)
     seed: int = 0
     # prediction: a radius further than this from its 1-ring median becomes the median
     # (surfaces.ring_median_filter, not in the paper); 0 or less: no filter
@@ -94,7 +96,8 @@ class FitConfig:
     @property
     def views(self) -> ViewRanges:
         return ViewRanges(self.shift_mm, tuple(self.scale_range), gain_range=tuple(self.gain_range),
-                          offset_hu=self.offset_hu, noise_hu=self.noise_hu)
+                          offset_hu=self.offset_hu, noise_hu=self.noise_hu, warp_mm=self.warp_mm,
+                          warp_wavelength_mm=tuple(self.warp_wavelength_mm))
 
     @property
     def length_mm(self) -> float:
@@ -106,8 +109,8 @@ class FitConfig:
 
     @classmethod
     def from_record(cls, record: dict[str, Any]) -> FitConfig:
-        tuples = {k: tuple(record[k]) for k in ("betas", "scale_range", "gain_range", "harmonic_degrees")
-                  if k in record}
+        tuples = {k: tuple(record[k]) for k in ("betas", "scale_range", "gain_range", "harmonic_degrees",
+                                                "warp_wavelength_mm") if k in record}
         return cls(**{**record, **tuples})
 
 
@@ -158,9 +161,10 @@ def view_batch(scan: TrainingScan, task: SphereTask, directions: Tensor, view: a
     step_mm = config.step_mm * view.scale                                             # zoom the image
     length_mm = config.n_samples * step_mm
     with torch.no_grad():
-        rays = scan.caster.sample(origins.float(), world.float(), config.n_samples, step_mm)   # (V, S)
+        rays = scan.caster.sample(origins.float(), world.float(), config.n_samples, step_mm, view.warp)  # (V, S)
         rays = augment.view_intensities(view, rays, generator)
-        target = task.targets_mm(scan.masks, origins, world, length_mm, TARGET_STEP_MM)
+        masks = scan.masks if view.warp is None else scan.masks.warped(view.warp)    # read where the image is
+        target = task.targets_mm(masks, origins, world, length_mm, TARGET_STEP_MM)
     return rays, target, length_mm
 
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 import torch
@@ -25,9 +26,11 @@ from wof_teach.surfaces import mesh_from_radii, voxelize
 
 @dataclass(frozen=True)
 class MaskRays:
-    """Training masks made ready for casting, one RayCaster (0/1 values, fill 0) per name."""
+    """Training masks made ready for casting, one RayCaster (0/1 values, fill 0) per name, read
+    through a view's warp when one is set (`warped`)."""
 
     casters: dict[str, raycast.RayCaster]
+    warp: Callable[[Tensor], Tensor] | None = None
 
     @classmethod
     def from_masks(cls, masks: dict[str, np.ndarray], affine: np.ndarray) -> MaskRays:
@@ -39,7 +42,11 @@ class MaskRays:
     def exit_mm(self, name: str, origins: Tensor, directions: Tensor, max_mm: float,
                 step_mm: float) -> Tensor:
         """(R,) where each ray last leaves mask `name`, mm (see raycast.exit_radii)."""
-        return raycast.exit_radii(self.casters[name], origins, directions, max_mm, step_mm)
+        return raycast.exit_radii(self.casters[name], origins, directions, max_mm, step_mm, warp=self.warp)
+
+    def warped(self, warp: Callable[[Tensor], Tensor] | None) -> MaskRays:
+        """The same masks read through `warp` (augment.SineWarp), as the view's image is."""
+        return MaskRays(self.casters, warp)
 
 
 class SphereTask(ABC):
