@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from data_synth import cohort
-from wof_teach import metrics, priors, raycast
+from wof_teach import baselines, metrics, priors, raycast
 from wof_teach.surfaces import mesh_from_radii, voxelize
 from wof_teach.nn import GAT, RayEncoder
 from wof_teach.train import FitConfig, SphereModel, fit_sphere, predict_sphere, random_rotation
@@ -83,11 +83,25 @@ def test_the_same_seed_gives_the_same_fit(small_subject):
     assert a.losses == b.losses
 
 
-def test_prediction_is_a_mask_on_the_subjects_grid(small_subject):
+def test_prediction_is_the_predicted_mesh_as_a_mask_on_the_subjects_grid(small_subject):
     model, _ = _fit(small_subject, steps=2)
     mesh, mask = predict_sphere(model, small_subject, "pericardium_center", FitConfig(level=2))
     assert mask.shape == small_subject.shape and mask.dtype == bool
     assert mesh.n_vertices == priors.icosphere(2).n_vertices
+    # Independently of voxelize: the mask holds the mesh's enclosed volume (divergence theorem) ...
+    affine = small_subject.affine
+    v, f = mesh.vertices.detach().double().numpy(), mesh.faces.numpy()
+    voxel_mm3 = abs(np.linalg.det(affine[:3, :3]))
+    assert mask.sum() * voxel_mm3 == pytest.approx(baselines.signed_volume_mm3(v, f), rel=0.01)
+    # ... where the mesh is: 4 mm (over a voxel diagonal, 3.5 mm) in from every vertex along its
+    # ray lies inside, 4 mm out outside.
+    origin = small_subject.landmarks_mm["pericardium_center"]
+    radii = np.linalg.norm(v - origin, axis=1, keepdims=True)
+    for offset_mm, inside in ((-4.0, True), (4.0, False)):
+        world = origin + (1 + offset_mm / radii) * (v - origin)
+        ijk = np.rint(np.linalg.solve(affine[:3, :3], (world - affine[:3, 3]).T).T).astype(int)
+        on_grid = np.all((ijk >= 0) & (ijk < np.array(mask.shape)), axis=1)
+        assert on_grid.sum() > 0.5 * len(v) and np.all(mask[tuple(ijk[on_grid].T)] == inside)
 
 
 def test_fit_names_a_missing_mask(small_subject):

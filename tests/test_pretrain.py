@@ -246,6 +246,7 @@ def checkpoint_script():
 
 def test_shipped_checkpoint_beats_both_baselines_on_held_out_phantoms():
     from data_synth.cohort import make_subject, subject_seeds
+    from wof_teach.priors import icosphere
 
     script = checkpoint_script()
     record = mae.read_checkpoint(mae.pretrained_path("teach"))
@@ -255,9 +256,21 @@ def test_shipped_checkpoint_beats_both_baselines_on_held_out_phantoms():
     sources = [pretrain.ray_source(make_subject("heart", s, spacing_mm=spacing)[0]) for s in seeds]
     config = pretrain.settings_from_record(record)
     views = pretrain.landmark_views(sources, config, script.HELDOUT_VIEWS_PER_SUBJECT * 4, script.EVAL_SEED)
-    errors = pretrain.reconstruction_errors(mae.load_pretrained("teach"), views, record["mean_ray"],
-                                            config.mask_ratio, seed=script.EVAL_SEED)
-    assert errors.mae == pytest.approx(record["heldout_mse"]["mae"], rel=1e-3)    # the script's own score
+    model, mean = mae.load_pretrained("teach"), record["mean_ray"]
+    errors = pretrain.reconstruction_errors(model, views, mean, config.mask_ratio, seed=script.EVAL_SEED)
+    # The same three scores by hand: the visible sets drawn from the same seed, every hidden ray's
+    # squared error averaged over its samples, the nearest visible ray found by the largest cosine.
+    masking = mae.random_masking(len(views), views.shape[1], config.mask_ratio,
+                                 torch.Generator().manual_seed(script.EVAL_SEED))
+    directions = icosphere(config.level).sphere.directions
+    with torch.no_grad():
+        pred = model.eval()(views, directions, masking.visible_ids)
+    nearest = torch.stack([v[vis[(directions @ directions[vis].T).argmax(dim=1)]]
+                           for v, vis in zip(views, masking.visible_ids)])
+    by_hand = {name: float(((p - views)[masking.hidden] ** 2).mean())
+               for name, p in [("mae", pred), ("nearest_visible", nearest), ("mean_ray", mean.expand_as(views))]}
+    assert errors._asdict() == pytest.approx(by_hand, rel=1e-5)
+    assert errors.mae == pytest.approx(record["heldout_mse"]["mae"], rel=1e-3)    # the record's figure
     assert errors.mae < errors.nearest_visible, errors
     assert errors.mae <= 0.5 * errors.mean_ray, errors
 
