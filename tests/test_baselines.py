@@ -127,5 +127,7 @@ def test_marching_cubes_in_voxel_space_is_the_same_mesh_and_free_of_self_interse
     voxels, same_faces = baselines.marching_cubes(mask, affine, in_voxels=True)
     np.testing.assert_array_equal(faces, same_faces)
     np.testing.assert_allclose(voxels @ affine[:3, :3].T + affine[:3, 3], world, atol=1e-9)
+    # a mesh that is not the ball's surface fails here, before the (then huge) crossing count
+    assert abs(baselines.signed_volume_mm3(voxels, faces)) == pytest.approx(mask.sum(), rel=0.05)  # voxels^3
     mesh = Mesh(torch.as_tensor(voxels), torch.as_tensor(faces))
     assert len(self_intersections(mesh).pairs) == 0
