@@ -94,7 +94,7 @@ def test_grading_one_correct_and_one_wrong_notebook_gives_the_right_table(tmp_pa
     assert [r["student"] for r in table if r["exercise"] == "check_trilinear"
             and r["passed"] == "fail" and r["message"].startswith("not run")] == ["ada", "bob", "cy"]
     assert rows["ada"]["passed"] == "pass" and rows["ada"]["message"] == "ray_points_mm: 2/2 cases pass"
-    assert rows["bob"]["passed"] == "fail" and "0.5, 1.0, 1.5 mm here" in rows["bob"]["message"]
+    assert rows["bob"]["passed"] == "fail" and "the samples start at the origin" in rows["bob"]["message"]
     assert rows["cy"]["passed"] == "fail" and rows["cy"]["message"].startswith("not run")
     assert rows["ada"]["exercise"] == "check_ray_points"
     assert "graded 3 notebooks: 1/6 exercises pass" in run.stdout

@@ -31,7 +31,7 @@ SKIP = shutil.ignore_patterns(".ipynb_checkpoints", "__pycache__", "_build", "*.
 CELL_TIMEOUT_S = 600
 
 
-LIBRARY = "wof_teach"
+LIBRARIES = ("wof_teach", "data_synth")    # their .py files, for the chapters' literalinclude
 
 
 def _only_python(folder: str, names: list[str]) -> list[str]:
@@ -54,9 +54,10 @@ def stage(src: Path, stage_dir: Path) -> list[Path]:
         shutil.copy2(src / name, stage_dir / name)
     for name in BOOK_DIRS:
         shutil.copytree(src / name, stage_dir / name, ignore=SKIP)
-    # The library's Python sources, for the chapters' literalinclude (only .py: no stray pages).
-    if (src / LIBRARY).is_dir():                      # a throwaway test book has none
-        shutil.copytree(src / LIBRARY, stage_dir / LIBRARY, ignore=_only_python)
+    # The libraries' Python sources, for the chapters' literalinclude (only .py: no stray pages).
+    for library in LIBRARIES:
+        if (src / library).is_dir():                  # a throwaway test book has none
+            shutil.copytree(src / library, stage_dir / library, ignore=_only_python)
 
     config_path = stage_dir / "_config.yml"
     config = yaml.safe_load(config_path.read_text())
