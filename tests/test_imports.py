@@ -11,7 +11,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "wof_teach"
 # Low to high. A module may import modules of lower layers (and its own package's modules).
 LAYERS = ["priors", "io", "raycast", "schedule", "checkpoint", "augment", "lesions", "surfaces", "sphere_functions",
           "baselines", "metrics", "nn", "mae", "model", "tasks", "train", "train_lumen", "voxel_cnn",
-          "pretrain", "pipeline", "evaluate", "viz", "exercises", "cli"]
+          "pretrain", "pretrain_run", "pipeline", "evaluate", "viz", "exercises", "cli"]
 
 
 def top_module(path: Path) -> str:

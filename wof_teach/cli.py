@@ -21,7 +21,6 @@ Each process takes an equal share of every batch (gloo on CPUs; nccl, one GPU ea
 from __future__ import annotations
 
 import argparse
-import os
 import platform
 import sys
 from pathlib import Path
@@ -114,12 +113,8 @@ def doctor(args: argparse.Namespace) -> int:
 
 def pretrain(args: argparse.Namespace) -> int:
     """Pretrain a spherical MAE on rays from the pericardium landmarks of every subject under --data."""
-    import torch
+    from wof_teach.pretrain_run import pretrain_folders
 
-    from wof_teach import mae
-    from wof_teach import pretrain as mae_pretrain
-
-    config_name = mae.get_config(args.config).name
     out = Path(args.out)
     if out.is_dir():
         raise ValueError(f"--out {out}: is a folder; name the checkpoint file to write (e.g. {out / 'mae.pt'})")
@@ -127,21 +122,16 @@ def pretrain(args: argparse.Namespace) -> int:
         raise ValueError(f"--out {out}: exists; pass --resume to continue it, or choose another file")
     if args.resume and not out.is_file():
         raise ValueError(f"--out {out}: --resume needs this checkpoint, and there is none")
-    folders = mae_pretrain.subject_folders(args.data)
-    config = _pretrain_config(args, config_name, len(folders))
-    rank, device = _start_distributed(torch)
-    try:
-        sources = mae_pretrain.load_sources(folders, device=device)
-        torch.manual_seed(config.seed)
-        model = mae.SphereMAE(mae.get_config(config_name)).to(device)
-        log = mae_pretrain.fit_mae(model, sources, config, out, resume=args.resume,
-                                   save_every=args.save_every, progress=not args.no_progress)
-    finally:
-        if torch.distributed.is_initialized():
-            torch.distributed.destroy_process_group()
-    if rank == 0 and log.losses:
-        print(f"wof pretrain: {config_name} MAE, {len(sources)} subjects, step {config.steps}, "
-              f"masked-ray MSE {log.losses[-1]:.4f}, {log.seconds / 60:.1f} min; wrote {out}")
+    if args.save_every < 1:
+        raise ValueError(f"--save-every {args.save_every}: must be at least 1")
+    changes = {k: v for k, v in [("steps", args.steps), ("batch_size", args.batch_size),
+                                 ("learning_rate", args.lr), ("mask_ratio", args.mask_ratio),
+                                 ("level", args.level), ("seed", args.seed)] if v is not None}
+    run = pretrain_folders(args.data, out, args.config, resume=args.resume,
+                           save_every=args.save_every, progress=not args.no_progress, **changes)
+    if run.rank == 0 and run.log.losses:
+        print(f"wof pretrain: {run.config_name} MAE, {run.n_subjects} subjects, step {run.config.steps}, "
+              f"masked-ray MSE {run.log.losses[-1]:.4f}, {run.log.seconds / 60:.1f} min; wrote {out}")
     return EXIT_OK
 
 
@@ -194,31 +184,6 @@ def predict(args: argparse.Namespace) -> int:
                                        overwrite=args.overwrite, progress=not args.no_progress)
     print(f"wof predict: {len(folders)} subject{'s' if len(folders) > 1 else ''}; wrote {args.out}")
     return EXIT_OK
-
-
-def _pretrain_config(args: argparse.Namespace, config_name: str, n_subjects: int):
-    """The run's PretrainConfig: the named preset with the options given on the command line."""
-    from wof_teach import pretrain as mae_pretrain
-
-    if args.save_every < 1:
-        raise ValueError(f"--save-every {args.save_every}: must be at least 1")
-    changes = {k: v for k, v in [("steps", args.steps), ("batch_size", args.batch_size),
-                                 ("learning_rate", args.lr), ("mask_ratio", args.mask_ratio),
-                                 ("level", args.level), ("seed", args.seed)] if v is not None}
-    return mae_pretrain.preset(config_name, n_subjects, **changes)
-
-
-def _start_distributed(torch) -> tuple[int, "torch.device"]:
-    """Join torchrun's process group when there is one: (rank, this process's device)."""
-    if int(os.environ.get("WORLD_SIZE", "1")) <= 1:
-        return 0, torch.device("cpu")
-    gpus = torch.cuda.is_available()
-    local = int(os.environ.get("LOCAL_RANK", "0"))
-    device = torch.device("cuda", local) if gpus else torch.device("cpu")
-    if gpus:
-        torch.cuda.set_device(device)
-    torch.distributed.init_process_group(backend="nccl" if gpus else "gloo")
-    return torch.distributed.get_rank(), device
 
 
 def evaluate(args: argparse.Namespace) -> int:
