@@ -69,6 +69,10 @@ sphinx:
         data-jupyter-widgets-cdn: "about:blank/"
     # stderr in a page is noise: make it a warning, which the strict build turns into an error.
     nb_output_stderr: warn
+    # A cell's Markdown output (IPython.display.Markdown) is read as GitHub markdown, so that its
+    # tables render as tables (the default, CommonMark, has none: chapter 01's HU table came out
+    # as pipes).
+    nb_render_markdown_format: gfm
     nb_merge_streams: true
     html_show_sourcelink: false
     html_context:

@@ -76,7 +76,7 @@ def execute(stage_dir: Path, workers: int = 2) -> int:
         sys.executable, "-m", "pytest", "--nbmake", "--overwrite",
         f"--nbmake-timeout={CELL_TIMEOUT_S}", "-p", "no:cacheprovider",
         "-o", "addopts=", "-q", "--rootdir", str(stage_dir),
-        "--durations=0", "--durations-min=0",     # each chapter's execution time, printed
+        "--durations=0", "--durations-min=1",     # each chapter's execution time, printed
     ]
     env = dict(os.environ)
     if workers > 1 and len(notebooks) > 1:
