@@ -24,8 +24,8 @@ COARSE_MM = np.array([1.6, 1.6, 2.0])
 
 # Digests of what the generator wrote before styles existed (commit c49f026), seed 7: sha256 of
 # each JSON file's bytes and of each NIfTI's decompressed voxel data (gzip-independent);
-# truth/phantom.json's digest is of its floats to 10 digits (`_rounded_json`), taken in session 5
-# when a new machine wrote the same voxels but other last bits in that file's full-precision floats.
+# truth/phantom.json's digest is of its floats to 7 digits (`_rounded_json`), taken in session 14
+# (10 digits, session 5, still differed on a new machine whose voxels were the same bytes).
 GOLDEN_SEED = 7
 GOLDEN_SPACING_MM = {"heart": [2.0, 2.0, 2.5], "coronary": [0.6, 0.6, 0.6]}
 GOLDEN = {
@@ -36,11 +36,11 @@ GOLDEN = {
     "heart/masks/lv_cavity.nii.gz": "29d86dcf7ba08a99f14969e1c4bde6837d3d408233e6c886e83a7ac1d8557a6f uint8",
     "heart/masks/lv_myocardium.nii.gz": "0a2cfb5d08eca8b742ed4b3fe7051a138fe366d0cfab19d1660c8be973017a7b uint8",
     "heart/masks/pericardium.nii.gz": "91b75f1db7909ce2080a057b872273845003d22afe5b5302349a5e9a52ca19e6 uint8",
-    "heart/truth/phantom.json": "2d9a99b6ef2ceeb1e048bc1244bbf9e32da826368b0ead5a21c7316471641926",
+    "heart/truth/phantom.json": "10175312fe7757cc3891580b2f5f210103cd1bdd15fca0c3281bff62e22c75d7",
     "coronary/centerlines.json": "ddadfd2a624b55928d6e9d22058625e510e4986968eef3df3b68ef492024d9c1",
     "coronary/image.nii.gz": "48c115fbc7b8a07b2a7a6494b2dd9b5f900a3becf4c192118c38688cd01e677c int16",
     "coronary/masks/lumen.nii.gz": "64d3df30f83d5df145b0c1b5ae667e0d4a7929d7c1202396dd9b717578975a9e uint8",
-    "coronary/truth/phantom.json": "50039b738c9bc96f18b847ec56228d66a9004efc0a3e5305f423e550b877a648",
+    "coronary/truth/phantom.json": "bda6734a9569f941679c7cdfacdcb917eac3f8334165ec8072a77026b7f82d4f",
 }
 
 
@@ -60,10 +60,12 @@ def _digests(folder: Path, prefix: str) -> dict[str, str]:
 
 
 def _rounded_json(path: Path) -> str:
-    """truth/phantom.json with every float to 10 significant digits: the anatomy is pinned, the
-    last bits of full-precision floats are not (they differ between CPUs in libm's trigonometry
-    while every image and mask byte agrees)."""
-    record = json.loads(path.read_text(), parse_float=lambda text: float(f"{float(text):.10g}"))
+    """truth/phantom.json with every float to 7 significant digits: the anatomy is pinned, the
+    last digits of full-precision floats are not (they differ between CPUs in libm's trigonometry
+    while every image and mask byte agrees). 10 digits were not enough: of its ~18,000 floats,
+    values carried through long chains (smoothed centerlines) differ by ~1e-13 relative, and some
+    straddled a 10th-digit rounding boundary on a new machine (session 14)."""
+    record = json.loads(path.read_text(), parse_float=lambda text: float(f"{float(text):.7g}"))
     return json.dumps(record, sort_keys=True)
 
 

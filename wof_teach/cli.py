@@ -96,7 +96,7 @@ CHECKS: dict[str, Callable[[], str]] = {
 }
 
 
-def doctor(args: argparse.Namespace) -> int:
+def doctor_command(args: argparse.Namespace) -> int:
     """Run every check in CHECKS and print one line each; exit 1 if any failed."""
     print(f"wof-teach {_version()} on Python {platform.python_version()} ({platform.machine()})")
     failed = 0
@@ -111,7 +111,7 @@ def doctor(args: argparse.Namespace) -> int:
     return EXIT_FAILED_CHECK if failed else EXIT_OK
 
 
-def pretrain(args: argparse.Namespace) -> int:
+def pretrain_command(args: argparse.Namespace) -> int:
     """Pretrain a spherical MAE on rays from the pericardium landmarks of every subject under --data."""
     from wof_teach.pretrain_run import pretrain_folders
 
@@ -135,7 +135,7 @@ def pretrain(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def fit(args: argparse.Namespace) -> int:
+def fit_command(args: argparse.Namespace) -> int:
     """Fit a one-shot model on annotated subject folders and write its checkpoint."""
     from wof_teach import pipeline
 
@@ -176,7 +176,7 @@ def _fit_lumen(args: argparse.Namespace, pipeline) -> int:
     return EXIT_OK
 
 
-def predict(args: argparse.Namespace) -> int:
+def predict_command(args: argparse.Namespace) -> int:
     """Mesh subject folders with a fitted model: masks/ and meshes/ per subject."""
     from wof_teach import pipeline
 
@@ -186,7 +186,7 @@ def predict(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def evaluate(args: argparse.Namespace) -> int:
+def evaluate_command(args: argparse.Namespace) -> int:
     """Score predicted masks (and meshes) against reference subjects: a table, or JSON with --json."""
     import json
 
@@ -203,7 +203,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"wof-teach {_version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     p = sub.add_parser("doctor", help="check that this machine can run the library and the book")
-    p.set_defaults(run=doctor)
+    p.set_defaults(run=doctor_command)
     p = sub.add_parser("pretrain", help="pretrain a spherical MAE on rays from many scans (torchrun for several processes)")
     p.add_argument("--data", nargs="+", required=True, metavar="DIR",
                    help="subject folders, or folders of subject folders (each needs landmarks.json "
@@ -221,7 +221,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", action="store_true", help="continue the checkpoint at --out")
     p.add_argument("--save-every", type=int, default=100, help="write the checkpoint every N steps")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.set_defaults(run=pretrain)
+    p.set_defaults(run=pretrain_command)
 
     p = sub.add_parser("fit", help="fit a one-shot model on one (or a few) annotated subject folders")
     p.add_argument("--task", required=True, choices=["pericardium", "lv-myo", "lumen"], help="what to mesh")
@@ -256,7 +256,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "of the shape become the fit (sphere_functions; 0: off); default: the task's, "
                         "pipeline.DEFAULTS (3 for the pericardium, off for the LV)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.set_defaults(run=fit)
+    p.set_defaults(run=fit_command)
 
     p = sub.add_parser("predict", help="mesh subject folders with a fitted model")
     p.add_argument("--model", required=True, help="checkpoint written by wof fit")
@@ -268,7 +268,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="mesh formats among .vtp .stl .ply (default .vtp)")
     p.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.set_defaults(run=predict)
+    p.set_defaults(run=predict_command)
 
     p = sub.add_parser("evaluate", help="score predicted masks and meshes against reference subjects")
     p.add_argument("--pred", required=True, help="a wof predict output folder, or a folder of them")
@@ -277,7 +277,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print JSON instead of a table")
     p.add_argument("--convention", default="deepmind", choices=["deepmind", "monai"],
                    help="surface-distance convention (default deepmind: area-weighted surfels)")
-    p.set_defaults(run=evaluate)
+    p.set_defaults(run=evaluate_command)
     return parser
 
 
