@@ -122,8 +122,6 @@ def pretrain_command(args: argparse.Namespace) -> int:
         raise ValueError(f"--out {out}: exists; pass --resume to continue it, or choose another file")
     if args.resume and not out.is_file():
         raise ValueError(f"--out {out}: --resume needs this checkpoint, and there is none")
-    if args.save_every < 1:
-        raise ValueError(f"--save-every {args.save_every}: must be at least 1")
     changes = {k: v for k, v in [("steps", args.steps), ("batch_size", args.batch_size),
                                  ("learning_rate", args.lr), ("mask_ratio", args.mask_ratio),
                                  ("level", args.level), ("seed", args.seed)] if v is not None}

@@ -23,13 +23,15 @@ def _children(faces: Any, m_ab: Any, m_bc: Any, m_ca: Any) -> Any:
                        dim=1).reshape(-1, 3)
 
 
-def _subdivide_mistakes(vertices: Any, faces: Any) -> tuple[tuple[tuple[Any, Any], str], ...]:
-    """((vertices, faces), diagnosis) for plausible wrong versions of subdivide on these inputs."""
+def _subdivide_mistakes(vertices: Any, faces: Any,
+                        right: tuple[Any, Any]) -> tuple[tuple[tuple[Any, Any], str], ...]:
+    """((vertices, faces), diagnosis) for plausible wrong versions of subdivide on these inputs,
+    built from the `right` answer (new vertices, new faces)."""
     import torch
 
-    from wof_teach.priors import subdivide, unique_edges
+    from wof_teach.priors import unique_edges
 
-    new_v, new_f = subdivide(vertices, faces)
+    new_v, new_f = right
     edges = unique_edges(faces)                                                    # (E, 2)
     flat = torch.cat([vertices, 0.5 * (vertices[edges[:, 0]] + vertices[edges[:, 1]])])
     sides = faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)                            # (3F, 2): ab, bc, ca
@@ -88,7 +90,7 @@ def check_subdivide(fn: Callable[..., Any]) -> CheckResult:
         return np.linalg.norm(np.asarray(out[0], dtype=float), axis=1)
 
     ref = subdivide(*args)
-    mistakes = _subdivide_mistakes(*args)
+    mistakes = _subdivide_mistakes(*args, ref)
 
     def case(name, expected, hint, view):
         return Case(name, args, expected, hint, view, tuple((view(out), why) for out, why in mistakes))
