@@ -250,12 +250,16 @@ def test_shipped_checkpoint_beats_both_baselines_on_held_out_phantoms():
 
     script = checkpoint_script()
     record = mae.read_checkpoint(mae.pretrained_path("teach"))
+    data = record["data"]
     seeds = subject_seeds(script.HELDOUT_COHORT_SEED, 4)
-    assert not {str(s) for s in seeds} & set(record["data"]["train_seeds"])
-    spacing = np.full(3, record["data"]["spacing_mm"])
-    sources = [pretrain.ray_source(make_subject("heart", s, spacing_mm=spacing)[0]) for s in seeds]
+    assert not {str(s) for s in seeds} & set(data["train_seeds"])
+    spacing = None if data["spacing_mm"] is None else np.full(3, data["spacing_mm"])
+    styles = data.get("styles", ["fatty"])            # the script makes 4 held-out phantoms per style
+    sources = [pretrain.ray_source(make_subject("heart", s, spacing_mm=spacing, style=style)[0])
+               for style in styles for s in seeds]
     config = pretrain.settings_from_record(record)
-    views = pretrain.landmark_views(sources, config, script.HELDOUT_VIEWS_PER_SUBJECT * 4, script.EVAL_SEED)
+    views = pretrain.landmark_views(sources, config, script.HELDOUT_VIEWS_PER_SUBJECT * len(sources),
+                                    script.EVAL_SEED)
     model, mean = mae.load_pretrained("teach"), record["mean_ray"]
     errors = pretrain.reconstruction_errors(model, views, mean, config.mask_ratio, seed=script.EVAL_SEED)
     # The same three scores by hand: the visible sets drawn from the same seed, every hidden ray's

@@ -1,9 +1,10 @@
 """Make the shipped spherical-MAE checkpoint, wof_teach/checkpoints/mae_teach.pt, from phantoms.
 
-Generates heart phantoms with data_synth (cached in --cache, reused when present), pretrains the
-`teach` config on rays from their pericardium landmarks (pretrain.TEACH: batches of 8 augmented
-views, 256 samples x 0.5 mm per ray, icosphere level 3 = 642 rays, 95% hidden), then scores
-masked-ray reconstruction on held-out phantoms beside two baselines and prints it all.
+Generates heart phantoms of both data_synth styles on their own grids (cached in --cache, reused
+when present), pretrains the `teach` config on rays from their pericardium landmarks
+(pretrain.TEACH: batches of 8 augmented views, 256 samples x 0.5 mm per ray, icosphere level 3 =
+642 rays, 95% hidden; one cosine cycle over --steps), then scores masked-ray reconstruction on
+held-out phantoms of the same styles beside two baselines and prints it all.
 
 Level 3, not the paper's 4: on one free core of this 2-core machine a level-4 step (2562 rays,
 batch 8) took 1.6 s against 0.22 s at level 3, and after 100 level-4 steps the model had only
@@ -12,7 +13,8 @@ positions are continuous, so the encoder embeds level-4 rays all the same. One t
 default: with another process on the second core, casting 8 views took 0.63 s on 2 threads and
 0.07 s on 1. Anyone can rerun it:
 
-    .venv/bin/python tools/make_mae_checkpoint.py                  # about 13 minutes on 2 CPU cores (11 of them pretraining)
+    .venv/bin/python tools/make_mae_checkpoint.py --steps 4000 --threads 2   # about 35 minutes on 2 CPU cores (30 of them pretraining)
+    .venv/bin/python tools/make_mae_checkpoint.py --styles fatty --spacing-mm 1.5   # the first checkpoint's data (8 fatty phantoms)
     .venv/bin/python tools/make_mae_checkpoint.py --steps 20 --out /tmp/try.pt   # a quick look
 
 The checkpoint keeps the weights only (no optimiser state, so it stays small and cannot be
@@ -31,6 +33,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from data_synth import styles
 from data_synth.cohort import subject_seeds, write_subject
 from wof_teach import mae, pretrain
 
@@ -43,14 +46,19 @@ HELDOUT_VIEWS_PER_SUBJECT = 4
 EVAL_SEED = 1
 
 
-def phantom_folders(cache: Path, cohort_seed: int, n: int, spacing_mm: float) -> list[Path]:
-    """n heart phantoms of a cohort as subject folders under `cache` (made once, then reused)."""
+def phantom_folders(cache: Path, styles: list[str], cohort_seed: int, n: int,
+                    spacing_mm: float | None) -> list[Path]:
+    """n heart phantoms of a cohort in each style as subject folders under `cache` (made once, then
+    reused); spacing None keeps each style's own grid (the lean style's anisotropic voxels)."""
     folders = []
-    for s in subject_seeds(cohort_seed, n):
-        folder = cache / f"{KIND}_{spacing_mm:g}mm_{s}"
-        if not folder.exists():
-            write_subject(folder, KIND, s, spacing_mm=np.full(3, spacing_mm))
-        folders.append(folder)
+    tag = "native" if spacing_mm is None else f"{spacing_mm:g}mm"
+    for style in styles:
+        for s in subject_seeds(cohort_seed, n):
+            folder = cache / f"{KIND}_{style}_{tag}_{s}"
+            if not folder.exists():
+                spacing = None if spacing_mm is None else np.full(3, spacing_mm)
+                write_subject(folder, KIND, s, spacing_mm=spacing, style=style)
+            folders.append(folder)
     return folders
 
 
@@ -60,9 +68,11 @@ def folder_mb(folders: list[Path]) -> float:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--n-train", type=int, default=8)
-    parser.add_argument("--n-heldout", type=int, default=4)
-    parser.add_argument("--spacing-mm", type=float, default=1.5)
+    parser.add_argument("--styles", nargs="+", default=list(styles.STYLES), choices=list(styles.STYLES),
+                        help="data_synth phantom styles, n-train and n-heldout phantoms of each")
+    parser.add_argument("--n-train", type=int, default=8, help="training phantoms per style")
+    parser.add_argument("--n-heldout", type=int, default=4, help="held-out phantoms per style")
+    parser.add_argument("--spacing-mm", type=float, help="isotropic phantom spacing (default: each style's own)")
     parser.add_argument("--steps", type=int, default=pretrain.TEACH.steps)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--cache", type=Path, default=Path(tempfile.gettempdir()) / "wof_mae_phantoms")
@@ -73,16 +83,19 @@ def main() -> None:
     torch.manual_seed(args.seed)
 
     t = time.perf_counter()
-    train_dirs = phantom_folders(args.cache, TRAIN_COHORT_SEED, args.n_train, args.spacing_mm)
-    heldout_dirs = phantom_folders(args.cache, HELDOUT_COHORT_SEED, args.n_heldout, args.spacing_mm)
+    train_dirs = phantom_folders(args.cache, args.styles, TRAIN_COHORT_SEED, args.n_train, args.spacing_mm)
+    heldout_dirs = phantom_folders(args.cache, args.styles, HELDOUT_COHORT_SEED, args.n_heldout, args.spacing_mm)
     sources = pretrain.load_sources(train_dirs)
     heldout = pretrain.load_sources(heldout_dirs)
     voxels_mb = sum(s.caster.shape[0] * s.caster.shape[1] * s.caster.shape[2] * 4 for s in sources) / 1e6
-    print(f"data: {len(sources)} {KIND} phantoms at {args.spacing_mm} mm, {folder_mb(train_dirs):.1f} MB on "
+    spacing = "their own spacing" if args.spacing_mm is None else f"{args.spacing_mm:g} mm"
+    print(f"data: {len(sources)} {KIND} phantoms ({', '.join(args.styles)}) at {spacing}, {folder_mb(train_dirs):.1f} MB on "
           f"disk, {voxels_mb:.0f} MB as float32 volumes; {len(heldout)} held out "
           f"({time.perf_counter() - t:.0f} s to make or load)")
 
-    config = replace(pretrain.TEACH, steps=args.steps, seed=args.seed)
+    # one cosine cycle over the steps after the warm-up, as TEACH has for its own 3000
+    config = replace(pretrain.TEACH, steps=args.steps, seed=args.seed,
+                     t0_steps=max(1, args.steps - pretrain.TEACH.warmup_steps))
     model = mae.SphereMAE(mae.get_config("teach"))
     n_params = sum(p.numel() for p in model.parameters())
     log = pretrain.fit_mae(model, sources, config)
@@ -98,7 +111,7 @@ def main() -> None:
 
     record = {**mae.model_record(model), "pretrain": pretrain.settings_record(config), "step": config.steps,
               "mean_ray": mean, "heldout_mse": errors._asdict(),
-              "data": {"kind": KIND, "spacing_mm": args.spacing_mm,
+              "data": {"kind": KIND, "styles": args.styles, "spacing_mm": args.spacing_mm,
                        "train_seeds": [str(s) for s in subject_seeds(TRAIN_COHORT_SEED, args.n_train)],
                        "pretrain_seconds": log.seconds}}
     pretrain.save_checkpoint(record, args.out)

@@ -22,6 +22,7 @@ beside it. Rerun it:
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import platform
 import subprocess
@@ -34,7 +35,8 @@ import numpy as np
 import torch
 
 from data_synth.cohort import subject_seeds, write_subject
-from wof_teach import io, metrics, train, voxel_cnn
+from data_synth.styles import DEFAULT_STYLE
+from wof_teach import io, mae, metrics, train, voxel_cnn
 from wof_teach.evaluate import score_masks
 from wof_teach.pipeline import (DEFAULT_LEVEL, DEFAULTS, HARMONIC_MM, WARP_MM, default_config, default_spec,
                                 fit_model)
@@ -79,10 +81,21 @@ def run_args(parser: argparse.ArgumentParser, quick: dict) -> argparse.Namespace
 
 def run_record(args: argparse.Namespace) -> dict:
     """What a stored result says of the run that made it: the commit (git_commit, read before
-    anything is written), date, machine and threads, and every setting."""
+    anything is written), date, machine and threads, every setting, and the shipped MAE that
+    rows with encoder "mae" load (mae_record)."""
     return {"commit": git_commit(), "date": time.strftime("%Y-%m-%d %H:%M"),
             "machine": f"{platform.machine()}, {torch.get_num_threads()} torch threads",
-            "settings": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}}
+            "settings": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()},
+            "mae": mae_record()}
+
+
+def mae_record() -> dict:
+    """The shipped teach MAE: the first 12 hex digits of its file's SHA-256 and the phantom styles it
+    was pretrained on (a checkpoint whose record names none was made from the default style)."""
+    path = mae.pretrained_path("teach")
+    data = mae.read_checkpoint(path)["data"]
+    return {"sha256": hashlib.sha256(path.read_bytes()).hexdigest()[:12],
+            "styles": data.get("styles", [DEFAULT_STYLE])}
 
 
 def model_name(defaults) -> str:
@@ -203,11 +216,19 @@ def summary(folds: list[dict], key: str) -> dict[str, dict[str, tuple[float, flo
     return {s: {m: (float(np.mean(v)), float(np.std(v))) for m, v in ms.items()} for s, ms in per_fold.items()}
 
 
+def mae_line(run: dict) -> str:
+    """A run line's words on the MAE its rows loaded (runs made before runs recorded it say nothing)."""
+    if "mae" not in run:
+        return ""
+    return f"MAE `{run['mae']['sha256']}` pretrained on {' + '.join(run['mae']['styles'])}; "
+
+
 def markdown(result: dict) -> str:
     lines = [f"# One-shot {result['task']}: one training phantom per fold, "
              f"{result['settings']['n_test']} unseen phantoms", "",
              *[f"run {i}: commit `{r['commit']}`, {r['date']}, {r['machine']}; rows {', '.join(r.get('rows', []))}; "
-               f"settings `{json.dumps(r['settings'])}`" for i, r in enumerate(result.get("runs", [result]))], "",
+               f"{mae_line(r)}settings `{json.dumps(r['settings'])}`"
+               for i, r in enumerate(result.get("runs", [result]))], "",
              "| style | model | rows | structure | DSC | ASSD mm | HD95 mm | folds |",
              "|---|---|---|---|---|---|---|---|"]
     for style, by_model in result["styles"].items():
