@@ -14,7 +14,8 @@ import torch
 
 from conftest import wof_fails as fail
 from data_synth import cohort
-from wof_teach import cli, io, metrics, pipeline, train
+from wof_teach import checkpoint, cli, io, mae, metrics, pipeline, train
+from wof_teach.priors import icosphere
 from wof_teach.surfaces import read_mesh
 
 
@@ -229,3 +230,56 @@ def test_fit_harmonic_mm_turns_the_filter_off_or_names_a_bad_value(subjects, tmp
     err = fail(capsys, ["fit", "--task", "pericardium", "--train", str(subjects[0]),
                         "--out", str(tmp_path / "bad.pt"), "--harmonic-mm", "-1", "--no-progress"])
     assert "--harmonic-mm -1" in err and not (tmp_path / "bad.pt").exists()
+
+
+# --- wof fit --mae: the rays encoded by a pretrained MAE of one's own ------------------------------
+
+@pytest.fixture(scope="module")
+def own_mae(tmp_path_factory):
+    """A teach-config MAE of fresh random weights (seed 5) saved in the MAE checkpoint format, as
+    `wof pretrain` saves one: what a reader's own pretraining hands `wof fit --mae`."""
+    torch.manual_seed(5)
+    model = mae.SphereMAE(mae.get_config("teach")).eval()
+    path = tmp_path_factory.mktemp("mae") / "mine.pt"
+    checkpoint.save_checkpoint(mae.model_record(model), path)
+    return path, model
+
+
+def test_fit_encodes_the_rays_with_the_mae_it_is_given_and_predict_needs_no_mae_file(subjects, own_mae,
+                                                                                       tmp_path):
+    given, model = own_mae
+    path = tmp_path / given.name
+    shutil.copy(given, path)
+    out = tmp_path / "lv.pt"
+    assert cli.main(["fit", "--task", "lv-myo", "--train", str(subjects[0]), "--out", str(out), "--model",
+                     "gat", "--encoder", "mae", "--mae", str(path), "--level", "1", "--steps", "2",
+                     "--no-progress"]) == 0
+    path.unlink()                                   # the fit checkpoint holds the encoder's weights
+    fitted = pipeline.load_fitted(out)
+    assert fitted.record["training"]["mae"] == str(path.resolve())
+    rays = torch.rand(42, mae.get_config("teach").n_samples) * 2 - 1            # level 1: 42 rays
+    directions = icosphere(1).sphere.directions
+    with torch.no_grad():
+        embedded = fitted.model.encoder(rays)
+        mine = mae.FrozenMAEEncoder(model, directions)(rays)
+        shipped = mae.FrozenMAEEncoder(mae.load_pretrained("teach"), directions)(rays)
+    torch.testing.assert_close(embedded, mine)
+    assert (embedded - shipped).abs().max() > 0.1                # not the shipped MAE's embedding
+    assert cli.main(["predict", "--model", str(out), "--subject", str(subjects[1]), "--out",
+                     str(tmp_path / "pred"), "--no-progress"]) == 0
+
+
+def test_fit_mae_names_the_wrong_file_or_the_wrong_encoder(subjects, own_mae, model_path, tmp_path, capsys):
+    given, _ = own_mae
+    base = ["fit", "--task", "lv-myo", "--train", str(subjects[0]), "--out", str(tmp_path / "lv.pt"),
+            "--level", "1", "--steps", "1", "--no-progress"]
+    err = fail(capsys, [*base, "--mae", str(model_path)])            # a fit checkpoint, not an MAE
+    assert str(model_path) in err and "mae" in err
+    err = fail(capsys, [*base, "--encoder", "conv", "--mae", str(given)])
+    assert "--mae" in err and "--encoder mae" in err and "conv" in err
+    err = fail(capsys, [*base, "--mae", str(tmp_path / "missing.pt")])
+    assert "missing.pt" in err
+    err = fail(capsys, ["fit", "--task", "lumen", "--train", str(subjects[0]), "--out",
+                        str(tmp_path / "l.pt"), "--mae", str(given)])
+    assert "--mae" in err and "lumen" in err
+    assert not (tmp_path / "lv.pt").exists() and not (tmp_path / "l.pt").exists()

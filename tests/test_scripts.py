@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import subprocess
@@ -24,11 +25,33 @@ def test_one_shot_folds_quick_writes_its_table(tmp_path):
          "--threads", "1", "--cache", str(tmp_path / "cache"), "--out", str(out)])
     result = json.loads(out.read_text())
     assert result["commit"] and result["settings"]["steps"] == 2
+    shipped = ROOT / "wof_teach" / "checkpoints" / "mae_teach.pt"        # the MAE the rows loaded
+    assert result["runs"][0]["mae"] == {"sha256": hashlib.sha256(shipped.read_bytes()).hexdigest()[:12],
+                                        "styles": ["fatty"]}
     fold = result["styles"]["lean"]["gem-unet:mae:boundary"][0]          # the default row
     assert set(fold["test"][0]) == {"lv_cavity", "lv_myocardium"}
     assert set(fold["trivial"][0]["lv_cavity"]) == {"dsc", "assd_mm", "hd95_mm"}
     table = out.with_suffix(".md").read_text()
     assert "trivial ball" in table and "own training scan" in table and "rays_inner_outside_outer total 0" in table
+
+
+def test_one_shot_folds_mae_option_names_its_rows_after_the_file_and_records_its_digest(tmp_path):
+    import torch
+
+    from wof_teach import checkpoint, mae
+
+    torch.manual_seed(3)
+    mine = tmp_path / "mine.pt"
+    checkpoint.save_checkpoint(mae.model_record(mae.SphereMAE(mae.get_config("teach"))), mine)
+    out = tmp_path / "folds.json"
+    run(["tools/one_shot_folds.py", "--quick", "--task", "lv-myo", "--styles", "fatty", "--models",
+         "gem-unet:mae:boundary", "gat:conv", "--mae", str(mine), "--threads", "1",
+         "--cache", str(tmp_path / "cache"), "--out", str(out)])
+    result = json.loads(out.read_text())
+    assert sorted(result["styles"]["fatty"]) == ["gat:conv", "gem-unet:mae:boundary@mine"]
+    assert result["runs"][0]["mae"] == {"sha256": hashlib.sha256(mine.read_bytes()).hexdigest()[:12],
+                                        "styles": ["styles not recorded"]}
+    assert "MAE `" in out.with_suffix(".md").read_text()
 
 
 def test_one_shot_folds_quick_runs_the_voxel_cnn_beside_a_sphere_model(tmp_path):

@@ -1,10 +1,12 @@
 """Make the shipped spherical-MAE checkpoint, wof_teach/checkpoints/mae_teach.pt, from phantoms.
 
-Generates heart phantoms of both data_synth styles on their own grids (cached in --cache, reused
-when present), pretrains the `teach` config on rays from their pericardium landmarks
-(pretrain.TEACH: batches of 8 augmented views, 256 samples x 0.5 mm per ray, icosphere level 3 =
-642 rays, 95% hidden; one cosine cycle over --steps), then scores masked-ray reconstruction on
-held-out phantoms of the same styles beside two baselines and prints it all.
+Generates heart phantoms (cached in --cache, reused when present), pretrains the `teach` config on
+rays from their pericardium landmarks (pretrain.TEACH: batches of 8 augmented views, 256 samples x
+0.5 mm per ray, icosphere level 3 = 642 rays, 95% hidden; one cosine cycle over --steps), then
+scores masked-ray reconstruction on held-out phantoms of the same styles beside two baselines and
+prints it all. The defaults make the shipped checkpoint: 8 phantoms of data_synth's default
+(fatty) style at 1.5 mm; `--styles fatty lean` takes --n-train phantoms of each style, and
+`--spacing-mm` none keeps each style's own grid (the lean style's anisotropic voxels).
 
 Level 3, not the paper's 4: on one free core of this 2-core machine a level-4 step (2562 rays,
 batch 8) took 1.6 s against 0.22 s at level 3, and after 100 level-4 steps the model had only
@@ -13,9 +15,11 @@ positions are continuous, so the encoder embeds level-4 rays all the same. One t
 default: with another process on the second core, casting 8 views took 0.63 s on 2 threads and
 0.07 s on 1. Anyone can rerun it:
 
-    .venv/bin/python tools/make_mae_checkpoint.py --steps 4000 --threads 2   # about 35 minutes on 2 CPU cores (30 of them pretraining)
-    .venv/bin/python tools/make_mae_checkpoint.py --styles fatty --spacing-mm 1.5   # the first checkpoint's data (8 fatty phantoms)
+    .venv/bin/python tools/make_mae_checkpoint.py                  # about 13 minutes on 2 CPU cores (11 of them pretraining)
     .venv/bin/python tools/make_mae_checkpoint.py --steps 20 --out /tmp/try.pt   # a quick look
+    # both styles on their own grids, results/one_shot_lv-myo's @mae_both rows (35 min here):
+    .venv/bin/python tools/make_mae_checkpoint.py --styles fatty lean --spacing-mm 0 --steps 4000 \
+        --threads 2 --out mae_both.pt
 
 The checkpoint keeps the weights only (no optimiser state, so it stays small and cannot be
 resumed), plus the mean training ray (the mean-ray baseline), the phantom seeds it was made
@@ -68,11 +72,12 @@ def folder_mb(folders: list[Path]) -> float:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--styles", nargs="+", default=list(styles.STYLES), choices=list(styles.STYLES),
+    parser.add_argument("--styles", nargs="+", default=[styles.DEFAULT_STYLE], choices=list(styles.STYLES),
                         help="data_synth phantom styles, n-train and n-heldout phantoms of each")
     parser.add_argument("--n-train", type=int, default=8, help="training phantoms per style")
     parser.add_argument("--n-heldout", type=int, default=4, help="held-out phantoms per style")
-    parser.add_argument("--spacing-mm", type=float, help="isotropic phantom spacing (default: each style's own)")
+    parser.add_argument("--spacing-mm", type=float, default=1.5,
+                        help="isotropic phantom spacing in mm; 0: each style's own grid")
     parser.add_argument("--steps", type=int, default=pretrain.TEACH.steps)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--cache", type=Path, default=Path(tempfile.gettempdir()) / "wof_mae_phantoms")
@@ -80,6 +85,8 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1, help="torch threads (see the docstring)")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
+    if args.spacing_mm == 0:
+        args.spacing_mm = None
     torch.manual_seed(args.seed)
 
     t = time.perf_counter()

@@ -16,6 +16,7 @@ beside it. Rerun it:
 
     .venv/bin/python tools/one_shot_folds.py --task pericardium --styles fatty lean
     .venv/bin/python tools/one_shot_folds.py --task lv-myo --models gem-cnn:mae gat:mae gem-cnn:conv --folds 3
+    .venv/bin/python tools/one_shot_folds.py --task lv-myo --mae mae_both.pt --merge   # rows @mae_both
     .venv/bin/python tools/one_shot_folds.py --quick      # CI: a few steps on small phantoms
 """
 
@@ -36,7 +37,7 @@ import torch
 
 from data_synth.cohort import subject_seeds, write_subject
 from data_synth.styles import DEFAULT_STYLE
-from wof_teach import io, mae, metrics, train, voxel_cnn
+from wof_teach import io, mae, metrics, pipeline, train, voxel_cnn
 from wof_teach.evaluate import score_masks
 from wof_teach.pipeline import (DEFAULT_LEVEL, DEFAULTS, HARMONIC_MM, WARP_MM, default_config, default_spec,
                                 fit_model)
@@ -86,16 +87,17 @@ def run_record(args: argparse.Namespace) -> dict:
     return {"commit": git_commit(), "date": time.strftime("%Y-%m-%d %H:%M"),
             "machine": f"{platform.machine()}, {torch.get_num_threads()} torch threads",
             "settings": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()},
-            "mae": mae_record()}
+            "mae": mae_record(getattr(args, "mae", None))}
 
 
-def mae_record() -> dict:
-    """The shipped teach MAE: the first 12 hex digits of its file's SHA-256 and the phantom styles it
-    was pretrained on (a checkpoint whose record names none was made from the default style)."""
-    path = mae.pretrained_path("teach")
-    data = mae.read_checkpoint(path)["data"]
-    return {"sha256": hashlib.sha256(path.read_bytes()).hexdigest()[:12],
-            "styles": data.get("styles", [DEFAULT_STYLE])}
+def mae_record(path: Path | None = None) -> dict:
+    """The MAE checkpoint rows with encoder "mae" load (default: the shipped teach one): the first 12
+    hex digits of its file's SHA-256 and the phantom styles it was pretrained on (a record that
+    names none was made from the default style)."""
+    path = mae.pretrained_path("teach") if path is None else Path(path)
+    record = mae.read_checkpoint(path)
+    styles = record["data"].get("styles", [DEFAULT_STYLE]) if "data" in record else ["styles not recorded"]
+    return {"sha256": hashlib.sha256(path.read_bytes()).hexdigest()[:12], "styles": styles}
 
 
 def model_name(defaults) -> str:
@@ -135,18 +137,22 @@ def run_fold(task_name: str, model: str, train_dir: Path, test_dirs: list[Path],
     task = get_task(task_name)
     if model == VOXEL_CNN:
         return run_voxel_fold(task, train_dir, test_dirs, args, seed)
-    parts = model.split(":")                                    # e.g. gat:conv:boundary:harmonic
+    parts = model.split("@")[0].split(":")                      # e.g. gat:conv:boundary:harmonic
     graph, encoder = parts[:2]
     head, extras = (parts[2] if len(parts) > 2 else "linear"), parts[3:]
     if not set(extras) <= {"harmonic", "warp"}:
         raise SystemExit(f"--models {model}: the parts after the head may only be 'harmonic' and 'warp'")
     spec = default_spec(task, level=args.level, graph=graph, encoder=encoder, head=head)
+    pretrained = None
+    if args.mae is not None and encoder.startswith("mae"):
+        pretrained = pipeline.pretrained_mae(args.mae)
+        spec = replace(spec, mae_config=pretrained.config.name)
     config = default_config(task, level=args.level, seed=seed, steps=args.steps,
                             intensity=None if args.intensity == "default" else args.intensity == "on",
                             harmonic_mm=HARMONIC_MM if "harmonic" in extras else 0.0,
                             warp_mm=WARP_MM if "warp" in extras else 0.0)
     train_subject = io.load_subject(train_dir)
-    net, config, log = fit_model(task, [train_subject], spec, config)
+    net, config, log = fit_model(task, [train_subject], spec, config, pretrained=pretrained)
     template = icosphere(args.level)
     t0 = time.perf_counter()
     own = scores(train.predict(net, task, train_subject, config, template=template).masks, train_subject)
@@ -267,6 +273,8 @@ def main() -> None:
     parser.add_argument("--intensity", choices=["default", "on", "off"], default="default",
                         help="intensity draws (pipeline.INTENSITY_DRAWS): as wof fit, or forced")
     parser.add_argument("--level", type=int, default=DEFAULT_LEVEL)
+    parser.add_argument("--mae", type=Path, help="MAE checkpoint for the rows with encoder mae (default: the "
+                        "shipped one); their row names get @<file stem>, e.g. gem-unet:mae:boundary@mae_both")
     parser.add_argument("--spacing-mm", type=float, help="isotropic phantom spacing (default: the style's own)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=2)
@@ -282,6 +290,9 @@ def main() -> None:
     args = run_args(parser, QUICK)
     defaults = DEFAULTS[args.task]
     models = args.models or [model_name(defaults)]
+    if args.mae is not None:                       # rows on another MAE are other rows
+        models = [f"{m}@{args.mae.stem}" if m.split(":")[1:2] in (["mae"], ["mae-tuned"]) else m
+                  for m in models]
     out = args.out or (RESULTS / f"one_shot_{args.task}{'_quick' if args.quick else ''}.json")
     run = {**run_record(args), "rows": [f"{style} {model}" for style in args.styles for model in models]}
     if args.merge and out.exists():

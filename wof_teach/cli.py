@@ -149,7 +149,7 @@ def fit_command(args: argparse.Namespace) -> int:
     result = pipeline.fit_checkpoint(args.task, args.train, args.out, graph=args.model,
                                      encoder=args.encoder, head=args.head,
                                      level=pipeline.DEFAULT_LEVEL if args.level is None else args.level,
-                                     steps=args.steps, seed=args.seed,
+                                     steps=args.steps, seed=args.seed, mae_path=args.mae,
                                      progress=not args.no_progress, **extra)
     print(f"wof fit: {args.task}, {len(result.losses)} steps in {result.seconds / 60:.1f} min, "
           f"last loss {result.losses[-1]:.2f} mm; wrote {result.path}")
@@ -162,6 +162,9 @@ def _fit_lumen(args: argparse.Namespace, pipeline) -> int:
     if sphere_only:
         raise ValueError(f"{' '.join(sphere_only)}: not for --task lumen (its rays, 48 per ring, are "
                          f"the paper's; choose --model, --encoder, --head and --prior)")
+    if args.mae is not None:
+        raise ValueError(f"--mae {args.mae}: not for --task lumen (the MAE encodes 256-sample sphere "
+                         f"rays; the lumen's are 32 samples)")
     if args.encoder is not None and args.encoder.startswith("mae"):
         raise ValueError(f"--encoder {args.encoder}: not for --task lumen (the MAE encodes 256-sample "
                          f"sphere rays; the lumen's are 32 samples): choose conv or conv-pos")
@@ -240,6 +243,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="ray encoder: the 1D ResNet (conv-pos: with a ray-position channel), the "
                         "shipped MAE frozen, or fine-tuned (default: conv for the pericardium, mae for the LV, "
                         "conv-pos for the lumen)")
+    p.add_argument("--mae", metavar="FILE",
+                   help="with --encoder mae or mae-tuned: the pretrained MAE to encode the rays with "
+                        "(a wof pretrain checkpoint; default the shipped one, pretrained on phantoms)")
     p.add_argument("--head", choices=["linear", "boundary"],
                    help="read-out: the paper's linear layer on each vertex's graph feature, or the "
                         "boundary head (a soft argmax on the ray's own samples under the graph's "

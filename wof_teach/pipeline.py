@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import os
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Callable, Iterator, NamedTuple, Sequence
 
@@ -135,6 +135,7 @@ def fit_checkpoint(task_name: str, train_paths: Sequence[str | Path], out: str |
                    graph: str | None = None, encoder: str | None = None, head: str | None = None,
                    level: int = DEFAULT_LEVEL,
                    steps: int | None = None, seed: int = 0, progress: bool = True,
+                   mae_path: str | Path | None = None,
                    provenance: dict[str, Any] | None = None, **config_changes: Any) -> FitResult:
     """Fit task `task_name` on the annotated subject folders `train_paths`; write checkpoint `out`.
 
@@ -146,6 +147,9 @@ def fit_checkpoint(task_name: str, train_paths: Sequence[str | Path], out: str |
         level: icosphere level of the template.
         steps: optimiser steps (default: the paper's 280).
         seed: initial weights and every augmented view.
+        mae_path: for encoder "mae" / "mae-tuned", a pretrained MAE checkpoint to encode the rays
+            with (`wof pretrain`'s or tools/make_mae_checkpoint.py's; default: the shipped one).
+            Its weights go into the fit checkpoint, so prediction does not need the file.
         provenance: plain values stored under the record's "provenance" (e.g. the script and
             commit that made a shipped checkpoint).
         config_changes: any other FitConfig field.
@@ -155,14 +159,33 @@ def fit_checkpoint(task_name: str, train_paths: Sequence[str | Path], out: str |
     task = get_task(task_name)
     spec = default_spec(task, level=level, graph=graph, encoder=encoder, head=head)
     config = default_config(task, level=level, seed=seed, steps=steps, **config_changes)
+    pretrained, training = None, {}
+    if mae_path is not None:
+        if not spec.encoder.startswith("mae"):
+            raise ValueError(f"--mae {mae_path}: only with --encoder mae or mae-tuned (this fit's encoder "
+                             f"is {spec.encoder})")
+        pretrained = pretrained_mae(mae_path)
+        spec = replace(spec, mae_config=pretrained.config.name)
+        training["mae"] = str(Path(mae_path).resolve())
     out = _checked_output_file(out, "--out")
     if not train_paths:
         raise ValueError("--train: name at least one annotated subject folder")
     subjects = [io.load_subject(p, require=[*task.structures, task.landmark]) for p in train_paths]
     with _step_bar(config.steps, task.name, "loss_mm", 2, progress) as advance:
-        model, config, log = fit_model(task, subjects, spec, config, advance)
+        model, config, log = fit_model(task, subjects, spec, config, advance, pretrained=pretrained)
     return _save_fit(out, task.name, spec.to_record(), config.to_record(), model, subjects, log,
-                     provenance)
+                     provenance, **training)
+
+
+def pretrained_mae(path: str | Path) -> mae.SphereMAE:
+    """The MAE of checkpoint `path` for `wof fit --mae`, in eval mode. Its architecture must be a
+    registered config ("teach" or "paper"): the fit checkpoint names it, and load_fitted rebuilds
+    the encoder from that name before the fit's weights go in."""
+    record = mae.read_checkpoint(path)                  # names the file if it is not an MAE's
+    try:
+        return mae.load_mae(path, str(record.get("config_name")))
+    except ValueError as err:
+        raise ValueError(f"--mae {path}: {err}") from None
 
 
 def fit_lumen_checkpoint(train_paths: Sequence[str | Path], out: str | Path, *, graph: str | None = None,
@@ -231,16 +254,18 @@ def _save_fit(out: Path, task_name: str, model_spec: dict[str, Any], config: dic
 
 
 def fit_model(task: SphereTask, subjects: Sequence[io.Subject], spec: ModelSpec, config: FitConfig,
-              progress: Callable[[int, float], None] | None = None) -> tuple[SphereModel, FitConfig, FitLog]:
-    """Build the network of `spec` (weights seeded by config.seed), train it on `subjects`, and
-    read the prediction settings that come from the training scans (train.with_harmonic_degrees).
+              progress: Callable[[int, float], None] | None = None, *,
+              pretrained: mae.SphereMAE | None = None) -> tuple[SphereModel, FitConfig, FitLog]:
+    """Build the network of `spec` (weights seeded by config.seed; build_model's `pretrained` MAE,
+    default the shipped one), train it on `subjects`, and read the prediction settings that come
+    from the training scans (train.with_harmonic_degrees).
 
     Returns:
         The trained model (on _device()), the config to predict with, and the fit's log.
     """
     scans = [training_scan(s, task) for s in subjects]
     torch.manual_seed(config.seed)
-    model = build_model(spec).to(_device())
+    model = build_model(spec, pretrained=pretrained).to(_device())
     log = fit(model, task, scans, config, progress)
     return model, with_harmonic_degrees(task, scans, config), log
 
