@@ -238,6 +238,8 @@ def checkpoint_script():
     import importlib.util
 
     path = Path(__file__).resolve().parents[1] / "tools" / "make_mae_checkpoint.py"
+    if str(path.parent) not in sys.path:              # it imports its sibling one_shot_folds
+        sys.path.insert(0, str(path.parent))
     spec = importlib.util.spec_from_file_location("make_mae_checkpoint", path)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)

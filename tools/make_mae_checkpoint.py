@@ -38,7 +38,8 @@ import numpy as np
 import torch
 
 from data_synth import styles
-from data_synth.cohort import subject_seeds, write_subject
+from data_synth.cohort import subject_seeds
+from one_shot_folds import phantom_folders as style_folders
 from wof_teach import mae, pretrain
 
 OUT = Path(__file__).resolve().parents[1] / "wof_teach" / "checkpoints" / "mae_teach.pt"
@@ -53,17 +54,8 @@ EVAL_SEED = 1
 def phantom_folders(cache: Path, styles: list[str], cohort_seed: int, n: int,
                     spacing_mm: float | None) -> list[Path]:
     """n heart phantoms of a cohort in each style as subject folders under `cache` (made once, then
-    reused); spacing None keeps each style's own grid (the lean style's anisotropic voxels)."""
-    folders = []
-    tag = "native" if spacing_mm is None else f"{spacing_mm:g}mm"
-    for style in styles:
-        for s in subject_seeds(cohort_seed, n):
-            folder = cache / f"{KIND}_{style}_{tag}_{s}"
-            if not folder.exists():
-                spacing = None if spacing_mm is None else np.full(3, spacing_mm)
-                write_subject(folder, KIND, s, spacing_mm=spacing, style=style)
-            folders.append(folder)
-    return folders
+    reused; one_shot_folds' folders); spacing None keeps each style's own grid."""
+    return [f for style in styles for f in style_folders(cache, style, cohort_seed, n, spacing_mm)]
 
 
 def folder_mb(folders: list[Path]) -> float:

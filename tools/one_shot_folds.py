@@ -144,9 +144,8 @@ def run_fold(task_name: str, model: str, train_dir: Path, test_dirs: list[Path],
         raise SystemExit(f"--models {model}: the parts after the head may only be 'harmonic' and 'warp'")
     spec = default_spec(task, level=args.level, graph=graph, encoder=encoder, head=head)
     pretrained = None
-    if args.mae is not None and encoder.startswith("mae"):
-        pretrained = pipeline.pretrained_mae(args.mae)
-        spec = replace(spec, mae_config=pretrained.config.name)
+    if args.mae is not None and encoder.startswith("mae"):     # loaded per fold: mae-tuned trains it
+        spec, pretrained = pipeline.spec_with_mae(spec, args.mae)
     config = default_config(task, level=args.level, seed=seed, steps=args.steps,
                             intensity=None if args.intensity == "default" else args.intensity == "on",
                             harmonic_mm=HARMONIC_MM if "harmonic" in extras else 0.0,

@@ -164,8 +164,7 @@ def fit_checkpoint(task_name: str, train_paths: Sequence[str | Path], out: str |
         if not spec.encoder.startswith("mae"):
             raise ValueError(f"--mae {mae_path}: only with --encoder mae or mae-tuned (this fit's encoder "
                              f"is {spec.encoder})")
-        pretrained = pretrained_mae(mae_path)
-        spec = replace(spec, mae_config=pretrained.config.name)
+        spec, pretrained = spec_with_mae(spec, mae_path)
         training["mae"] = str(Path(mae_path).resolve())
     out = _checked_output_file(out, "--out")
     if not train_paths:
@@ -177,15 +176,17 @@ def fit_checkpoint(task_name: str, train_paths: Sequence[str | Path], out: str |
                      provenance, **training)
 
 
-def pretrained_mae(path: str | Path) -> mae.SphereMAE:
-    """The MAE of checkpoint `path` for `wof fit --mae`, in eval mode. Its architecture must be a
-    registered config ("teach" or "paper"): the fit checkpoint names it, and load_fitted rebuilds
-    the encoder from that name before the fit's weights go in."""
+def spec_with_mae(spec: ModelSpec, path: str | Path) -> tuple[ModelSpec, mae.SphereMAE]:
+    """For `wof fit --mae`: `spec` naming the architecture of the MAE in checkpoint `path`, and that
+    MAE in eval mode (build_model's `pretrained`). The architecture must be a registered config
+    ("teach" or "paper"): the fit checkpoint names it, and load_fitted rebuilds the encoder from
+    that name before the fit's weights go in."""
     record = mae.read_checkpoint(path)                  # names the file if it is not an MAE's
     try:
-        return mae.load_mae(path, str(record.get("config_name")))
+        pretrained = mae.load_mae(path, str(record.get("config_name")))
     except ValueError as err:
         raise ValueError(f"--mae {path}: {err}") from None
+    return replace(spec, mae_config=pretrained.config.name), pretrained
 
 
 def fit_lumen_checkpoint(train_paths: Sequence[str | Path], out: str | Path, *, graph: str | None = None,
