@@ -83,8 +83,9 @@ def main() -> None:
     test = io.load_subject(test_dir)
     full = LumenFitConfig(prior=args.prior)
     config = LumenFitConfig(prior=args.prior, steps=args.fit_steps)
-    start = time.perf_counter()              # the painted copy is made once per fit: counted once
-    vessels = training_vessels(io.load_subject(train_dir), paint_every_mm=config.paint_every_mm)
+    start = time.perf_counter()              # the painted copies are made once per fit: counted once
+    vessels = training_vessels(io.load_subject(train_dir), paint_every_mm=config.paint_every_mm,
+                               paint_copies=config.paint_copies)
     paint_s = time.perf_counter() - start
     print(f"lumen, {args.prior} prior, {torch.get_num_threads()} threads; test patch {test.image_hu.shape} "
           f"voxels, {len(test.centerlines)} vessels ({', '.join(c.name for c in test.centerlines)})")

@@ -153,3 +153,53 @@ def test_model_spec_builds_the_head_and_refuses_unknown_ones():
     assert narrow.head.prior_width == 0.02                            # the spec's, not the default
     with pytest.raises(ValueError, match="head 'argmax'"):
         ModelSpec(head="argmax")
+
+
+def test_evidence_loss_is_the_cross_entropy_of_the_split_target():
+    """Given logits, the loss is -log softmax at a target that sits on a place, the mean of the
+    two neighbours' -log softmax at a target halfway between them (numpy), and a target beyond
+    the last place counts as that place."""
+    logits = torch.tensor([[[0.3, -1.0, 2.0, 0.5] + [0.0] * (S // 2 - 4)]], dtype=torch.float64)
+    head = _head_with(logits)
+    t = head.local.positions(S, logits)
+    log_p = logits[0, 0].numpy() - np.log(np.exp(logits[0, 0].numpy()).sum())
+    rays = torch.zeros(1, S, dtype=torch.float64)
+    for target, expected in ((t[2], -log_p[2]), ((t[1] + t[2]) / 2, -(log_p[1] + log_p[2]) / 2),
+                             (torch.tensor(2.0), -log_p[-1]), (t[1] * 0.75 + t[2] * 0.25,
+                                                               -(0.75 * log_p[1] + 0.25 * log_p[2]))):
+        loss = head.evidence_loss(rays, torch.as_tensor(target, dtype=torch.float64).reshape(1, 1))
+        assert float(loss) == pytest.approx(float(expected), abs=1e-12)
+    with pytest.raises(ValueError, match=r"target must be \(R, B\) = \(1, 1\)"):
+        head.evidence_loss(rays, torch.zeros(1, 2, dtype=torch.float64))
+
+
+def test_evidence_loss_teaches_an_edge_the_prior_sits_far_from():
+    """Rays that step from 0.5 down to -0.5 at a random place: the soft argmax with a narrow
+    prior held at the far end leaves the local network blind to the edge, the evidence loss
+    teaches it (the argmax of the logits lands within one place of the edge on new rays)."""
+    gen = torch.Generator().manual_seed(0)
+
+    def rays(n: int) -> tuple[torch.Tensor, torch.Tensor]:
+        edge = torch.randint(4, S - 4, (n,), generator=gen)
+        k = torch.arange(1, S + 1)
+        return torch.where(k[None] <= edge[:, None], 0.5, -0.5), (edge.double() + 0.5) / S
+
+    errors = {}
+    for use_evidence in (False, True):
+        torch.manual_seed(0)
+        head = BoundaryHead(1, prior_width=0.02)
+        far = torch.full((64, 1), 0.95 - PRIOR_CENTRE)               # the prior, at the ray's end
+        optimiser = torch.optim.Adam(head.parameters(), lr=0.01)
+        for _ in range(150):
+            x, target = rays(64)
+            loss = ((head(x, far) - target[:, None]) ** 2).mean()
+            if use_evidence:
+                loss = loss + 0.1 * head.evidence_loss(x, target[:, None])
+            optimiser.zero_grad()
+            loss.backward()
+            optimiser.step()
+        x, target = rays(200)
+        with torch.no_grad():
+            places = head.local.positions(S, x)[head.local(x)[:, 0].argmax(dim=1)]
+        errors[use_evidence] = float(((places - target) * S / 2).abs().max())   # in places
+    assert errors[True] <= 1.0 < errors[False]

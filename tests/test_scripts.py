@@ -9,6 +9,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from wof_teach.train_lumen import LUMEN_PRIOR_WIDTH
+
 ROOT = Path(__file__).resolve().parents[1]
 ENV = {**os.environ, "OMP_NUM_THREADS": "1"}
 
@@ -72,12 +74,16 @@ def test_one_shot_folds_quick_runs_the_voxel_cnn_beside_a_sphere_model(tmp_path)
 
 def test_lumen_folds_quick_grades_stenoses_and_leaks_beside_the_trivial_tube(tmp_path):
     out = tmp_path / "lumen.json"
+    options = ["--paint-copies", "2", "--evidence-weight", "0.1"]
     run(["tools/lumen_folds.py", "--quick", "--modes", "cl", "--models", "gat:cylinder", "--threads", "1",
-         "--cache", str(tmp_path / "cache"), "--out", str(out)])
+         "--cache", str(tmp_path / "cache"), "--out", str(out), *options])
     result = json.loads(out.read_text())
     assert result["runs"][0]["commit"] and result["settings"]["steps"] == 2
-    fold = result["modes"]["cl"]["gat:cylinder conv-pos+boundary"][0]    # the default encoder and head
+    label = "gat:cylinder conv-pos+boundary x2 evidence 0.1"         # the default encoder and head
+    fold = result["modes"]["cl"][label][0]
     assert fold["encoder"] == "conv-pos" and fold["head"] == "boundary" and fold["paint_every_mm"] == 10.0
+    assert fold["paint_copies"] == 2 and fold["evidence_weight"] == 0.1 and fold["grading_patches"] == 3
+    assert fold["prior_width"] == LUMEN_PRIOR_WIDTH
     assert len(fold["vessels"]) == 1 and len(fold["test"]) == 2 == len(fold["trivial"])
     assert set(fold["test"][0]) == {"lumen", "lumen_in_reach"}
     assert set(fold["test"][0]["lumen"]) == {"dsc", "assd_mm", "hd95_mm"}
@@ -85,11 +91,11 @@ def test_lumen_folds_quick_grades_stenoses_and_leaks_beside_the_trivial_tube(tmp
     for grade in fold["stenoses"]:
         assert 30 <= grade["true_pct"] <= 90 and abs(grade["reference_mask_pct"] - grade["true_pct"]) < 15
     table = out.with_suffix(".md").read_text()
-    assert "| CL | gat:cylinder conv-pos+boundary | trivial tube |" in table and "stenosis" in table
+    assert f"| CL | {label} | trivial tube |" in table and "stenosis" in table
     gap = subprocess.run([sys.executable, "tools/lumen_folds.py", "--quick", "--modes", "cl", "--models",
-                          "gat:cylinder", "--merge", "--first-fold", "2", "--out", str(out)],
+                          "gat:cylinder", "--merge", "--first-fold", "2", "--out", str(out), *options],
                          cwd=ROOT, env=ENV, capture_output=True, text=True, timeout=600)
-    assert gap.returncode != 0 and "holds 1 folds of cl gat:cylinder conv-pos+boundary" in gap.stderr
+    assert gap.returncode != 0 and f"holds 1 folds of cl {label}" in gap.stderr
 
 
 def test_bench_oneshot_prints_both_networks():

@@ -85,6 +85,25 @@ def test_fit_lumen_takes_steps_that_lower_the_loss(straight_2mm):
     assert runs[0] == runs[1]
 
 
+def test_evidence_weight_adds_the_evidence_loss_to_a_boundary_fit(straight_2mm):
+    """A boundary-head fit with evidence_weight > 0 trains other weights than without it (same
+    seed, same views, same reported squared errors at step 0); a linear read-out has no evidence
+    to train; a negative weight is refused by name."""
+    config = LumenFitConfig(steps=3, batch_size=2, warmup_steps=1, t0_steps=3, t_mult=1, seed=3)
+    weights, logs = [], []
+    for weight in (0.0, 0.5):
+        torch.manual_seed(0)
+        net = build_lumen_model("gat", encoder="conv-pos", head="boundary")
+        logs.append(fit_lumen(net, training_vessels(straight_2mm), replace(config, evidence_weight=weight)))
+        weights.append(net.head.local.layers[0].weight.detach().clone())
+    assert logs[0].losses[0] == pytest.approx(logs[1].losses[0])
+    assert not torch.allclose(weights[0], weights[1])
+    with pytest.raises(ValueError, match="has no boundary evidence"):
+        build_lumen_model("gat").evidence_loss(torch.zeros(2, 32), torch.zeros(2, 1))
+    with pytest.raises(ValueError, match="evidence_weight"):
+        LumenFitConfig(evidence_weight=-0.1)
+
+
 class ConstantGraph(torch.nn.Module):
     """A graph network that ignores its input: every ray gets `fraction` of the ray length."""
 
@@ -177,3 +196,22 @@ def test_painted_vessels_come_on_a_diseased_copy(straight_2mm):
                                        if k != "paint_every_mm"}).paint_every_mm == 0.0
     with pytest.raises(ValueError, match="paint_every_mm"):
         LumenFitConfig(paint_every_mm=-1.0)
+
+
+def test_paint_copies_are_painted_apart(straight_2mm):
+    """paint_copies=3: the vessel as annotated, then three painted copies; the first is the one
+    paint_copies=1 makes, the others carry other lesions (another draw); a fit from before the
+    option reads back with one copy; zero copies is an error naming the option."""
+    vessels = training_vessels(straight_2mm, paint_every_mm=8.0, paint_copies=3, seed=1)
+    assert [v.painted for v in vessels] == [False, True, True, True]
+    rays = vessel_rays(straight_2mm.centerlines[0])
+    targets = [lumen_targets_mm(v.masks, rays) for v in vessels]
+    one = training_vessels(straight_2mm, paint_every_mm=8.0, seed=1)[1]
+    assert torch.equal(targets[1], lumen_targets_mm(one.masks, rays)) and vessels[1].lesions == one.lesions
+    assert vessels[2].lesions != vessels[1].lesions != vessels[3].lesions != vessels[2].lesions
+    for a, b in ((1, 2), (1, 3), (2, 3)):                 # other lesions, other first exits
+        assert float((targets[a] - targets[b]).abs().max()) > 0.1
+    assert LumenFitConfig.from_record({k: v for k, v in LumenFitConfig().to_record().items()
+                                       if k != "paint_copies"}).paint_copies == 1
+    with pytest.raises(ValueError, match="paint_copies"):
+        LumenFitConfig(paint_copies=0)

@@ -3,14 +3,16 @@
 Issue 13's measure (paper Table 4). For each training mode and each fold, one data_synth coronary
 patch (a different one per fold) is fitted with `train_lumen.fit_lumen` (the paper's schedule,
 the library's default encoder and head and its painted lesions unless --encoder, --head,
---paint-every-mm say otherwise; rows are labelled "graph:prior encoder+head"): on the vessel the patch follows ("cl", the paper's CL) or on every vessel
-in it ("pat"). Every test patch (never trained on, shared by the folds) is predicted from its
+--paint-every-mm, --paint-copies, --evidence-weight, --prior-width say otherwise; rows are
+labelled "graph:prior encoder+head" and what was changed): on the vessel the patch follows ("cl",
+the paper's CL) or on every vessel in it ("pat"). Every test patch (never trained on, shared by the folds) is predicted from its
 centerlines and scored against its reference lumen mask: DSC, ASSD and HD95 (mm). Beside every
 figure the trivial predictor of the same training data: a tube of the training lumen's mean
 radius around every test centerline; and the fit on its own training patch. Per test patch also:
 
 - stenosis grading: every stenosis of the phantom (truth/phantom.json) whose lesion and reference
-  rings lie inside the patch, graded (tasks.lumen.diameter_stenosis_pct) from the predicted radii
+  rings lie inside the patch, on more unseen patches than are scored (--n-grade, default 40: ten
+  patches hold three stenoses), graded (tasks.lumen.diameter_stenosis_pct) from the predicted radii
   and, as a check of the read-out itself, from the reference mask's radii, beside the true severity;
 - the leak into blood pools: the share of the predicted lumen's voxels inside a ventricle or an
   atrium (exact phantom shapes) and outside the reference lumen, for patches whose lumen comes
@@ -21,6 +23,7 @@ Rerun it:
 
     .venv/bin/python tools/lumen_folds.py --modes pat cl
     .venv/bin/python tools/lumen_folds.py --models gat:tube gem-cnn:tube gem-unet:cylinder --folds 3
+    .venv/bin/python tools/lumen_folds.py --modes pat --folds 1 --paint-copies 4 --evidence-weight 0.1 --merge
     .venv/bin/python tools/lumen_folds.py --quick      # CI: a few steps on two small patches
 """
 
@@ -52,7 +55,7 @@ TEST_COHORT_SEED = 1313         # the unseen test patches
 MODES = ("pat", "cl")
 POOL_NEAR_MM = 1.0              # a patch whose lumen comes this close to a chamber tests the leak
 POOLS = ("lv_cavity", "rv_cavity", "la_blood", "ra_blood")   # data_synth Heart blood shapes
-QUICK = dict(folds=1, n_test=2, steps=2, batch_size=2)
+QUICK = dict(folds=1, n_test=2, n_grade=3, steps=2, batch_size=2)
 IN_REACH = "lumen_in_reach"     # the reference within RAY_LENGTH_MM of a centerline (see scores)
 
 
@@ -146,47 +149,68 @@ def scores(mask: np.ndarray, subject: io.Subject, prior: str = "tube") -> dict[s
     return out
 
 
-def run_fold(model: str, mode: str, train_dir: Path, test_dirs: list[Path], args, seed: int) -> dict:
+def holds_stenosis(folder: Path, subject: io.Subject, max_gap_mm: float = 1.0) -> bool:
+    """Whether a stenosis of the phantom lies within max_gap_mm of one of the patch's centerline
+    points (a cheap test before predicting a patch only to grade it; lesion_grade decides)."""
+    lines = {c.name: np.asarray(c.points_mm) for c in subject.centerlines}
+    return any(lesion.vessel in lines and
+               np.linalg.norm(lines[lesion.vessel] - lesion.centre_mm, axis=1).min() <= max_gap_mm
+               for lesion, _, _ in phantom_lesions(folder))
+
+
+def run_fold(model: str, mode: str, train_dir: Path, test_dirs: list[Path], grade_dirs: list[Path],
+             args, seed: int) -> dict:
+    """One fold: fit on `train_dir`, score every patch of `test_dirs`; grade stenoses and measure
+    leaks on `grade_dirs` (test_dirs first, then more unseen patches of the same cohort)."""
     graph, prior = model.split(":")
     train_subject = io.load_subject(train_dir)
     names = None if mode == "pat" else [followed_vessel(train_dir)]
     config = LumenFitConfig(prior=prior, seed=seed, **{k: getattr(args, k) for k in ("steps", "batch_size",
-                                                                                     "paint_every_mm")
+                                                                                     "paint_every_mm", "paint_copies",
+                                                                                     "evidence_weight")
                                                       if getattr(args, k) is not None})
-    vessels = training_vessels(train_subject, names, paint_every_mm=config.paint_every_mm, seed=seed)
+    vessels = training_vessels(train_subject, names, paint_every_mm=config.paint_every_mm,
+                               paint_copies=config.paint_copies, seed=seed)
     torch.manual_seed(seed)
-    net = build_lumen_model(graph, encoder=args.encoder, head=args.head)
+    net = build_lumen_model(graph, encoder=args.encoder, head=args.head,
+                            **({} if args.prior_width is None else {"prior_width": args.prior_width}))
     log = fit_lumen(net, vessels, config)
     chosen = [c for c in train_subject.centerlines if names is None or c.name in names]
     train_radius = mean_radius_mm([lumen_targets_mm(vessels[0].masks, vessel_rays(c, prior)) for c in chosen])
     own = scores(predict_lumen(net, train_subject, prior).mask, train_subject, prior)
     tests, trivial, grades, leaks, checks, seconds = [], [], [], [], [], []
-    for d in test_dirs:
+    for k, d in enumerate(grade_dirs):
         subject = io.load_subject(d)
-        t0 = time.perf_counter()
-        prediction = predict_lumen(net, subject, prior)
-        seconds.append(time.perf_counter() - t0)
-        tests.append(scores(prediction.mask, subject, prior))
-        rays = [vessel_rays(c, prior) for c in subject.centerlines]
-        trivial_mask = trivial_lumen_mask(train_radius, rays, subject.affine, subject.image_hu.shape)
-        trivial.append(scores(trivial_mask, subject, prior))
-        grades.extend({"subject": d.name, **g} for g in stenosis_grades(d, subject, prediction.radii_mm, prior))
         _, pools = pools_of(d)
         gap = pool_gap_mm(subject, pools)
+        scored = k < len(test_dirs)           # the rest only grade stenoses and measure leaks
+        if not (scored or gap < POOL_NEAR_MM or holds_stenosis(d, subject)):
+            continue
+        t0 = time.perf_counter()
+        prediction = predict_lumen(net, subject, prior)
+        rays = [vessel_rays(c, prior) for c in subject.centerlines]
+        trivial_mask = trivial_lumen_mask(train_radius, rays, subject.affine, subject.image_hu.shape)
+        if scored:
+            seconds.append(time.perf_counter() - t0)
+            tests.append(scores(prediction.mask, subject, prior))
+            trivial.append(scores(trivial_mask, subject, prior))
+            checks.append({name: int(len(metrics.self_intersections(mesh).pairs))
+                           for name, mesh in prediction.surfaces.items()})
+        grades.extend({"subject": d.name, **g} for g in stenosis_grades(d, subject, prediction.radii_mm, prior))
         if gap < POOL_NEAR_MM:
             leaks.append({"subject": d.name, "gap_mm": gap,
                           "leak": leak_share(prediction.mask, subject.masks[LUMEN], subject.affine, pools),
                           "trivial_leak": leak_share(trivial_mask, subject.masks[LUMEN], subject.affine, pools)})
-        checks.append({name: int(len(metrics.self_intersections(mesh).pairs))
-                       for name, mesh in prediction.surfaces.items()})
     return {"train": train_dir.name, "mode": mode, "model": model, "seed": seed,
             "encoder": args.encoder, "head": args.head,
             "vessels": [v.name for v in vessels if not v.painted], "paint_every_mm": config.paint_every_mm,
+            "paint_copies": config.paint_copies, "evidence_weight": config.evidence_weight,
+            "prior_width": net.head.prior_width if net.head is not None else None,
             "train_radius_mm": train_radius,
             "fit_seconds": log.seconds, "predict_seconds_per_subject": float(np.median(seconds)),
             "final_loss_mm2": float(np.mean(log.losses[-10:])), "own_scan": own, "test": tests,
             "trivial": trivial, "stenoses": grades, "leaks": leaks, "self_intersections": checks,
-            "test_subjects": [d.name for d in test_dirs]}
+            "test_subjects": [d.name for d in test_dirs], "grading_patches": len(grade_dirs)}
 
 
 def stenosis_line(folds: list[dict]) -> str:
@@ -210,7 +234,10 @@ def leak_line(folds: list[dict]) -> str:
 
 
 def markdown(result: dict) -> str:
-    lines = [f"# One-shot lumen: one training patch per fold, {result['settings']['n_test']} unseen patches", "",
+    n_test = result["settings"]["n_test"]
+    lines = [f"# One-shot lumen: one training patch per fold, {n_test} unseen patches", "",
+             "Stenoses graded and leaks measured on the first `n_grade` unseen patches of the same cohort "
+             f"(a fold's `grading_patches`; folds without it: the {n_test} scored ones).", "",
              *[f"run {i}: commit `{r['commit']}`, {r['date']}, {r['machine']}; rows {', '.join(r['rows'])}; "
                f"settings `{json.dumps(r['settings'])}`" for i, r in enumerate(result["runs"])], "",
              "| training | model:prior | rows | reference | DSC | ASSD mm | HD95 mm | folds |",
@@ -247,6 +274,15 @@ def main() -> None:
     parser.add_argument("--head", default=LUMEN_DEFAULT_HEAD, choices=["linear", "boundary"])
     parser.add_argument("--paint-every-mm", type=float,
                         help="a painted lesion per this much training vessel (default 10; 0: none)")
+    parser.add_argument("--paint-copies", type=int,
+                        help="painted copies of the training scan (default LumenFitConfig's)")
+    parser.add_argument("--evidence-weight", type=float,
+                        help="a boundary head's evidence loss weight, mm^2 per nat (default LumenFitConfig's)")
+    parser.add_argument("--prior-width", type=float,
+                        help="the boundary head's prior width, ray lengths (default train_lumen.LUMEN_PRIOR_WIDTH)")
+    parser.add_argument("--n-grade", type=int, default=40,
+                        help="unseen patches whose stenoses are graded and leaks measured (the "
+                             "first --n-test of them also scored; at least --n-test)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--cache", type=Path, default=Path(tempfile.gettempdir()) / "wof_fold_phantoms")
@@ -261,6 +297,9 @@ def main() -> None:
     out = args.out or (RESULTS / f"one_shot_lumen{'_quick' if args.quick else ''}.json")
     labels = {m: f"{m} {args.encoder}+{args.head}" + ("" if args.paint_every_mm is None
                                                       else f" paint {args.paint_every_mm:g} mm")
+              + ("" if args.paint_copies is None else f" x{args.paint_copies}")
+              + ("" if args.evidence_weight is None else f" evidence {args.evidence_weight:g}")
+              + ("" if args.prior_width is None else f" width {args.prior_width:g}")
               for m in args.models}
     run = {**run_record(args), "rows": [f"{mode} {labels[model]}" for mode in args.modes for model in args.models]}
     result = json.loads(out.read_text()) if args.merge and out.exists() else {"runs": [], "modes": {}}
@@ -273,12 +312,15 @@ def main() -> None:
             raise SystemExit(f"--first-fold {args.first_fold}: {out} holds {len(kept[mode, model])} folds of "
                              f"{mode} {labels[model]}; add folds right after the stored ones")
     train_dirs = patch_folders(args.cache, TRAIN_COHORT_SEED, args.first_fold + args.folds)[args.first_fold:]
-    test_dirs = patch_folders(args.cache, TEST_COHORT_SEED, args.n_test)
+    if args.n_grade < args.n_test:
+        raise SystemExit(f"--n-grade {args.n_grade}: must be at least --n-test ({args.n_test})")
+    grade_dirs = patch_folders(args.cache, TEST_COHORT_SEED, args.n_grade)   # the first n_test: test_dirs
+    test_dirs = grade_dirs[:args.n_test]
     for mode in args.modes:
         for model in args.models:
             folds = kept[mode, model]
             for i, train_dir in enumerate(train_dirs, start=args.first_fold):
-                folds.append({**run_fold(model, mode, train_dir, test_dirs, args, args.seed + i),
+                folds.append({**run_fold(model, mode, train_dir, test_dirs, grade_dirs, args, args.seed + i),
                               "commit": run["commit"]})
                 result["modes"].setdefault(mode, {})[labels[model]] = folds
                 out.parent.mkdir(parents=True, exist_ok=True)

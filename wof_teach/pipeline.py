@@ -216,6 +216,7 @@ def fit_lumen_checkpoint(train_paths: Sequence[str | Path], out: str | Path, *, 
         raise ValueError("--train: name at least one annotated subject folder")
     subjects = [io.load_subject(p, require=[LUMEN, io.CENTERLINES]) for p in train_paths]
     training = [v for s in subjects for v in training_vessels(s, vessels, paint_every_mm=config.paint_every_mm,
+                                                               paint_copies=config.paint_copies,
                                                                seed=config.seed)]
     torch.manual_seed(config.seed)
     model = build_lumen_model(**spec).to(_device())

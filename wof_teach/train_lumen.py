@@ -65,7 +65,9 @@ class LumenFitConfig:
     jitter_mm: float = 0.3                     # centerline offset of a view, at most, mm
     scale_range: tuple[float, float] = (0.8, 1.25)
     paint_every_mm: float = 10.0               # a painted lesion per this much vessel (0: none)
+    paint_copies: int = 1                      # painted copies of the scan, each its own lesions
     prior_weight: float = 1.0                  # a boundary head's loss adds this times its prior's
+    evidence_weight: float = 0.0               # ... and this times its evidence_loss, mm^2 per nat
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -74,13 +76,16 @@ class LumenFitConfig:
         if self.crop_rings < COARSE_RING_STEP + 1 or (self.crop_rings - 1) % COARSE_RING_STEP:
             raise ValueError(f"crop_rings must be 1 + a multiple of {COARSE_RING_STEP} (at least "
                              f"{COARSE_RING_STEP + 1}), got {self.crop_rings}")
+        if not (self.prior_weight >= 0 and self.evidence_weight >= 0):
+            raise ValueError(f"prior_weight and evidence_weight must be at least 0, got "
+                             f"{self.prior_weight}, {self.evidence_weight}")
         if not self.paint_every_mm >= 0:
             raise ValueError(f"paint_every_mm must be at least 0 (0: no painted lesions), got "
                              f"{self.paint_every_mm}")
         if not (self.jitter_mm >= 0 and 0 < self.scale_range[0] <= self.scale_range[1]):
             raise ValueError(f"jitter_mm must be at least 0 and scale_range (low, high) with "
                              f"0 < low <= high, got {self.jitter_mm}, {self.scale_range}")
-        for name in ("steps", "batch_size", "t_mult"):
+        for name in ("steps", "batch_size", "t_mult", "paint_copies"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
 
@@ -91,7 +96,8 @@ class LumenFitConfig:
     @classmethod
     def from_record(cls, record: dict[str, Any]) -> LumenFitConfig:
         tuples = {k: tuple(record[k]) for k in ("betas", "scale_range") if k in record}
-        return cls(**{"paint_every_mm": 0.0, **record, **tuples})   # fits before painting had none
+        # fits before painting had none; fits before paint_copies had one copy
+        return cls(**{"paint_every_mm": 0.0, "paint_copies": 1, **record, **tuples})
 
 
 LUMEN_ENCODERS = ("conv", "conv-pos")     # the paper's 1D encoder; with a ray-position channel
@@ -130,15 +136,17 @@ class TrainingVessel(NamedTuple):
 
 
 def training_vessels(subject: io.Subject, names: Sequence[str] | None = None, *,
-                     paint_every_mm: float = 0.0, seed: int = 0) -> list[TrainingVessel]:
+                     paint_every_mm: float = 0.0, paint_copies: int = 1,
+                     seed: int = 0) -> list[TrainingVessel]:
     """The vessels of `subject` to train on: all of them (the paper's "Pat") or those in `names`
     (one name: "CL"). Of all of them, those shorter than a view (MIN_VIEW_RINGS rings, 4 mm: a
     branch cut by the image's edge) are left out with a warning; a named one is an error. Raises
     ValueError naming the subject and what is missing.
 
-    With `paint_every_mm` > 0 each vessel comes twice: as annotated, and on a copy of the scan with
-    a lesion painted every paint_every_mm of it (`lesions`, drawn with `seed`), marked `painted`;
-    the copies share one painted scan."""
+    With `paint_every_mm` > 0 each vessel comes 1 + `paint_copies` times: as annotated, and on
+    each of `paint_copies` copies of the scan with a lesion painted every paint_every_mm of it
+    (`lesions`; copy k drawn with numpy's generator of `seed`, and of (seed, k) for k >= 1),
+    marked `painted`; the vessels of one copy share its painted scan."""
     where = subject.path or "subject"
     if LUMEN not in subject.masks:
         raise ValueError(f"{where}: no masks/{LUMEN}.nii.gz to train the lumen on")
@@ -169,12 +177,14 @@ def training_vessels(subject: io.Subject, names: Sequence[str] | None = None, *,
                          f"the least a training view takes")
     if paint_every_mm > 0:
         kept_rays = [r for r, ok in zip(rays, long_enough) if ok]
-        kept = kept + painted_vessels(subject, kept, kept_rays, paint_every_mm, seed)
+        kept = kept + [v for k in range(paint_copies)
+                       for v in painted_vessels(subject, kept, kept_rays, paint_every_mm,
+                                                seed if k == 0 else (seed, k))]
     return kept
 
 
 def painted_vessels(subject: io.Subject, vessels: Sequence[TrainingVessel], rays: Sequence[VesselRays],
-                    every_mm: float, seed: int) -> list[TrainingVessel]:
+                    every_mm: float, seed: int | tuple[int, int]) -> list[TrainingVessel]:
     """`vessels` of `subject` again, on one copy of its scan and lumen mask with a lesion painted
     every `every_mm` of each (`lesions.draw_lesions` with numpy's generator of `seed`); `rays` are
     the vessels' own (vessel_rays, whose rings are their ring_origins_mm), and the painted radii
@@ -271,6 +281,9 @@ def fit_lumen(model: SphereModel, vessels: Sequence[TrainingVessel], config: Lum
         reported = loss.item()
         if prior is not None and config.prior_weight > 0:      # the graph's own radius, trained too
             loss = loss + config.prior_weight * lumen_loss(prior[:, 0] * view.length_mm, target) / config.batch_size
+        if prior is not None and config.evidence_weight > 0:   # the ray's own edge, wherever it is
+            evidence = model.evidence_loss(view.rays_hu.to(device), (target / view.length_mm)[:, None])
+            loss = loss + config.evidence_weight * evidence / config.batch_size
         return loss, reported
 
     start = time.perf_counter()

@@ -126,6 +126,30 @@ class BoundaryHead(nn.Module):
         terms = self.terms(rays, prior)
         return self._as_outputs((terms.weights * terms.places).sum(dim=-1))   # (R, B)
 
+    def evidence_loss(self, rays: Tensor, target: Tensor) -> Tensor:
+        """Cross-entropy of the local evidence alone against where each boundary truly is: a loss
+        that reaches the right place however far the prior sits from it.
+
+        The posterior's soft argmax trains the evidence only near where it already puts weight
+        (the gradient at place k is w_k (t_k - p)): a boundary the prior keeps 1 mm away, such as
+        a lumen narrowed by calcified plaque, is never learnt. Here the target position tau
+        (clamped to the first and last place) is split linearly between its two neighbouring
+        places, y, and the loss is -sum_k y_k log softmax_k(l_k), averaged over rays and
+        boundaries, in nats.
+
+        Shapes:
+            rays (R, S) normalised intensities, target (R, B) positions along the ray, ray
+            lengths (the first boundary and the next ones, not the gaps, when nested) -> ().
+        """
+        evidence = self.local(rays)                                            # (R, B, S2)
+        t = self.local.positions(rays.shape[1], evidence)                      # (S2,)
+        if target.shape != evidence.shape[:2]:
+            raise ValueError(f"target must be (R, B) = {tuple(evidence.shape[:2])}, got {tuple(target.shape)}")
+        step = t[1] - t[0]
+        u = ((target.clamp(float(t[0]), float(t[-1])) - t[0]) / step)[..., None]   # (R, B, 1)
+        labels = (1.0 - (torch.arange(t.numel(), dtype=t.dtype, device=t.device) - u).abs()).clamp(min=0.0)
+        return -(labels * torch.log_softmax(evidence, dim=-1)).sum(dim=-1).mean()
+
     def prior_outputs(self, prior: Tensor) -> Tensor:
         """The prior's centres in the form of the outputs (R, B): what the graph alone predicts."""
         return self._as_outputs(PRIOR_CENTRE + prior)
