@@ -188,10 +188,11 @@ def run_fold(model: str, mode: str, train_dir: Path, test_dirs: list[Path], grad
             continue
         t0 = time.perf_counter()
         prediction = predict_lumen(net, subject, prior)
+        predict_seconds = time.perf_counter() - t0
         rays = [vessel_rays(c, prior) for c in subject.centerlines]
         trivial_mask = trivial_lumen_mask(train_radius, rays, subject.affine, subject.image_hu.shape)
         if scored:
-            seconds.append(time.perf_counter() - t0)
+            seconds.append(predict_seconds)
             tests.append(scores(prediction.mask, subject, prior))
             trivial.append(scores(trivial_mask, subject, prior))
             checks.append({name: int(len(metrics.self_intersections(mesh).pairs))
