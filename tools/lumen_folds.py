@@ -57,6 +57,9 @@ POOL_NEAR_MM = 1.0              # a patch whose lumen comes this close to a cham
 POOLS = ("lv_cavity", "rv_cavity", "la_blood", "ra_blood")   # data_synth Heart blood shapes
 QUICK = dict(folds=1, n_test=2, n_grade=3, steps=2, batch_size=2)
 IN_REACH = "lumen_in_reach"     # the reference within RAY_LENGTH_MM of a centerline (see scores)
+# the fit options a row's label names when given (after "graph:prior encoder+head")
+LABELLED = (("paint_every_mm", " paint {:g} mm"), ("paint_copies", " x{}"),
+            ("evidence_weight", " evidence {:g}"), ("prior_width", " width {:g}"))
 
 
 def patch_folders(cache: Path, cohort_seed: int, n: int) -> list[Path]:
@@ -189,8 +192,9 @@ def run_fold(model: str, mode: str, train_dir: Path, test_dirs: list[Path], grad
         t0 = time.perf_counter()
         prediction = predict_lumen(net, subject, prior)
         predict_seconds = time.perf_counter() - t0
-        rays = [vessel_rays(c, prior) for c in subject.centerlines]
-        trivial_mask = trivial_lumen_mask(train_radius, rays, subject.affine, subject.image_hu.shape)
+        if scored or gap < POOL_NEAR_MM:          # the trivial tube is scored, or its leak measured
+            rays = [vessel_rays(c, prior) for c in subject.centerlines]
+            trivial_mask = trivial_lumen_mask(train_radius, rays, subject.affine, subject.image_hu.shape)
         if scored:
             seconds.append(predict_seconds)
             tests.append(scores(prediction.mask, subject, prior))
@@ -296,12 +300,9 @@ def main() -> None:
     args = run_args(parser, QUICK)
     warnings.filterwarnings("ignore", message=".*radius of curvature.*")   # sharp phantom bends: counted, not printed
     out = args.out or (RESULTS / f"one_shot_lumen{'_quick' if args.quick else ''}.json")
-    labels = {m: f"{m} {args.encoder}+{args.head}" + ("" if args.paint_every_mm is None
-                                                      else f" paint {args.paint_every_mm:g} mm")
-              + ("" if args.paint_copies is None else f" x{args.paint_copies}")
-              + ("" if args.evidence_weight is None else f" evidence {args.evidence_weight:g}")
-              + ("" if args.prior_width is None else f" width {args.prior_width:g}")
-              for m in args.models}
+    changed = "".join(form.format(getattr(args, name)) for name, form in LABELLED
+                      if getattr(args, name) is not None)
+    labels = {m: f"{m} {args.encoder}+{args.head}{changed}" for m in args.models}
     run = {**run_record(args), "rows": [f"{mode} {labels[model]}" for mode in args.modes for model in args.models]}
     result = json.loads(out.read_text()) if args.merge and out.exists() else {"runs": [], "modes": {}}
     result["runs"].append(run)

@@ -177,28 +177,32 @@ def training_vessels(subject: io.Subject, names: Sequence[str] | None = None, *,
                          f"the least a training view takes")
     if paint_every_mm > 0:
         kept_rays = [r for r, ok in zip(rays, long_enough) if ok]
-        kept = kept + [v for k in range(paint_copies)
-                       for v in painted_vessels(subject, kept, kept_rays, paint_every_mm,
-                                                seed if k == 0 else (seed, k))]
+        seeds = [seed if k == 0 else (seed, k) for k in range(paint_copies)]
+        kept = kept + painted_vessels(subject, kept, kept_rays, paint_every_mm, seeds)
     return kept
 
 
 def painted_vessels(subject: io.Subject, vessels: Sequence[TrainingVessel], rays: Sequence[VesselRays],
-                    every_mm: float, seed: int | tuple[int, int]) -> list[TrainingVessel]:
-    """`vessels` of `subject` again, on one copy of its scan and lumen mask with a lesion painted
-    every `every_mm` of each (`lesions.draw_lesions` with numpy's generator of `seed`); `rays` are
-    the vessels' own (vessel_rays, whose rings are their ring_origins_mm), and the painted radii
-    are relative to each ring's annotated radius (its first-exit targets)."""
+                    every_mm: float, seeds: Sequence[int | tuple[int, int]]) -> list[TrainingVessel]:
+    """`vessels` of `subject` again, once per seed of `seeds`: on a copy of its scan and lumen mask
+    with a lesion painted every `every_mm` of each (`lesions.draw_lesions` with numpy's generator
+    of that seed), copy after copy; `rays` are the vessels' own (vessel_rays, whose rings are
+    their ring_origins_mm), and the painted radii are relative to each ring's annotated radius
+    (its first-exit targets, read once for every copy)."""
     radii = [ring_radii_mm(r, lumen_targets_mm(v.masks, r)).numpy() for v, r in zip(vessels, rays)]
     origins = [v.ring_origins_mm.numpy() for v in vessels]
     lengths = [_length_mm(v) for v in vessels]
-    drawn = lesions.draw_lesions(lengths, every_mm, np.random.default_rng(seed))
-    image, mask = lesions.paint_lesions(subject.image_hu, subject.masks[LUMEN], subject.affine,
-                                        origins, radii, drawn)
-    caster = raycast.image_caster(image, subject.affine)
-    masks = MaskRays.from_masks({LUMEN: mask}, subject.affine)
-    return [TrainingVessel(v.name, v.ring_origins_mm, caster, masks, painted=True,
-                          lesions=tuple(d for d in drawn if d.vessel == i)) for i, v in enumerate(vessels)]
+    copies = []
+    for seed in seeds:
+        drawn = lesions.draw_lesions(lengths, every_mm, np.random.default_rng(seed))
+        image, mask = lesions.paint_lesions(subject.image_hu, subject.masks[LUMEN], subject.affine,
+                                            origins, radii, drawn)
+        caster = raycast.image_caster(image, subject.affine)
+        masks = MaskRays.from_masks({LUMEN: mask}, subject.affine)
+        copies += [TrainingVessel(v.name, v.ring_origins_mm, caster, masks, painted=True,
+                                  lesions=tuple(d for d in drawn if d.vessel == i))
+                   for i, v in enumerate(vessels)]
+    return copies
 
 
 def _length_mm(vessel: TrainingVessel) -> float:
