@@ -11,7 +11,7 @@ import torch
 from wof_teach import io
 from wof_teach.io.subject import Centerline
 from wof_teach.lesions import draw_lesions
-from wof_teach.tasks.lumen import lumen_targets_mm, vessel_rays
+from wof_teach.tasks.lumen import lumen_loss, lumen_targets_mm, vessel_rays
 from wof_teach.train_lumen import (LumenFitConfig, build_lumen_model, draw_lumen_view, fit_lumen,
                                    predict_lumen, training_vessels)
 
@@ -215,3 +215,36 @@ def test_paint_copies_are_painted_apart(straight_2mm):
                                        if k != "paint_copies"}).paint_copies == 1
     with pytest.raises(ValueError, match="paint_copies"):
         LumenFitConfig(paint_copies=0)
+
+
+def test_a_batched_step_is_the_step_of_its_views_one_by_one(straight_2mm):
+    """fit_lumen runs a step's views as one graph; the same step written view by view (each
+    view's squared error, its prior's and its evidence loss, each over the view's own rays, the
+    mean over views) has the same gradient (what the fit's one update leaves on the weights).
+    The views differ in ring count (a vessel shorter than a crop is used whole), so a mean over
+    all rays would not agree."""
+    config = LumenFitConfig(steps=1, batch_size=3, warmup_steps=1, t0_steps=1, t_mult=1, seed=5,
+                            evidence_weight=0.3)
+    long = training_vessels(straight_2mm)[0]
+    short = training_vessels(vessel_subject(2.0, name="short"), None)[0]
+    short = short._replace(ring_origins_mm=short.ring_origins_mm[:17])     # 17 rings, 8 mm
+    vessels = [long, short]
+    torch.manual_seed(0)
+    batched = build_lumen_model("gem-unet", encoder="conv-pos", head="boundary")
+    one_by_one = build_lumen_model("gem-unet", encoder="conv-pos", head="boundary")
+    one_by_one.load_state_dict(batched.state_dict())
+    fit_lumen(batched, vessels, config)
+
+    gen = torch.Generator().manual_seed(config.seed)
+    views = [draw_lumen_view(vessels[i % 2], config, gen, {}) for i in range(3)]
+    assert sorted({v.rays_hu.shape[0] for v in views}) == [17 * 48, 33 * 48]
+    one_by_one.train()
+    for v in views:
+        out, prior = one_by_one.outputs_and_prior(v.rays_hu, v.graph)
+        t = v.target_mm.float()
+        loss = (lumen_loss(out[:, 0] * v.length_mm, t) + lumen_loss(prior[:, 0] * v.length_mm, t)
+                + 0.3 * one_by_one.evidence_loss(v.rays_hu, (t / v.length_mm)[:, None]))
+        (loss / 3).backward()
+    for (name, a), b in zip(batched.named_parameters(), one_by_one.parameters()):
+        scale = float(b.grad.abs().max())
+        torch.testing.assert_close(a.grad, b.grad, rtol=1e-4, atol=1e-5 * scale + 1e-9, msg=name)

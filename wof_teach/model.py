@@ -49,13 +49,14 @@ class SphereModel(nn.Module):
             return y, None
         return self.head(rays, y), self.head.prior_outputs(y)
 
-    def evidence_loss(self, rays_hu: Tensor, target: Tensor) -> Tensor:
+    def evidence_loss(self, rays_hu: Tensor, target: Tensor, ray_weights: Tensor | None = None) -> Tensor:
         """The boundary head's `BoundaryHead.evidence_loss` on rays (V, S) in HU against target
-        positions (V, B), ray lengths (a model with that head)."""
+        positions (V, B), ray lengths (a model with that head), optionally weighted per ray (V,)."""
         if self.head is None:
             raise ValueError("this model reads its radii out linearly (head 'linear'): it has no "
                              "boundary evidence")
-        return self.head.evidence_loss(raycast.normalize_hu(rays_hu, raycast.CT_WINDOW_HU), target)
+        return self.head.evidence_loss(raycast.normalize_hu(rays_hu, raycast.CT_WINDOW_HU), target,
+                                       ray_weights)
 
     def boundary_terms(self, rays_hu: Tensor, mesh: Mesh) -> BoundaryTerms:
         """The boundary head's evidence, prior and posterior per ray (a model with that head)."""

@@ -33,14 +33,14 @@ from torch import Tensor
 
 from wof_teach import io, lesions, raycast
 from wof_teach.model import GRAPHS, SphereModel
-from wof_teach.nn import BoundaryHead, RayEncoder
+from wof_teach.nn import BoundaryHead, RayEncoder, batch_graph
 from wof_teach.nn.encoder import TUBE_BLOCKS
 from wof_teach.priors import Mesh, cylinder, tube
 from wof_teach.schedule import adamw_with_schedule, cycles_steps, optimise
 from wof_teach.tasks.base import MaskRays
 from wof_teach.tasks.lumen import (LEVEL, LUMEN, N_SAMPLES, PRIORS, RAY_LENGTH_MM, RING_SPACING_MM,
                                    STEP_MM, TANGENT_SIGMA_MM, TEMPLATE_RADIUS_MM, VesselRays,
-                                   check_centerlines_inside, lumen_loss, lumen_mask, lumen_surface,
+                                   check_centerlines_inside, lumen_mask, lumen_surface,
                                    lumen_targets_mm, ring_radii_mm, vessel_rays)
 
 COARSE_RING_STEP = 8     # GEM-UNet at level 4 pools to levels 2 and 1: every 4th, then 8th ring
@@ -265,10 +265,12 @@ class LumenFitLog(NamedTuple):
 def fit_lumen(model: SphereModel, vessels: Sequence[TrainingVessel], config: LumenFitConfig,
               progress: Callable[[int, float], None] | None = None) -> LumenFitLog:
     """Train `model` in place on crops of `vessels` (view i of step s: vessel (s * batch + i)
-    mod len(vessels)). The device is the model's; views are cast on the CPU."""
+    mod len(vessels)). A step's views run as one graph (`nn.batch_graph`): the loss is the mean
+    over views of each view's mean over its rays, as view by view. The device is the model's;
+    views are cast on the CPU."""
     if not vessels:
         raise ValueError("vessels is empty: a fit needs at least one annotated vessel")
-    device = next(model.parameters()).device
+    device, dtype = next(model.parameters()).device, next(model.parameters()).dtype
     gen = torch.Generator().manual_seed(config.seed)
     optimiser, schedule = adamw_with_schedule(
         model.parameters(), learning_rate=config.learning_rate, betas=config.betas,
@@ -276,24 +278,43 @@ def fit_lumen(model: SphereModel, vessels: Sequence[TrainingVessel], config: Lum
         t0_steps=config.t0_steps, t_mult=config.t_mult)
     cylinders: dict[int, Mesh] = {}
 
-    def view_loss(step: int, i: int) -> tuple[Tensor, float]:
-        view = draw_lumen_view(vessels[(step * config.batch_size + i) % len(vessels)], config,
-                               gen, cylinders)
-        outputs, prior = model.outputs_and_prior(view.rays_hu.to(device), view.graph)   # (V, 1)
-        target = view.target_mm.to(device, outputs.dtype)
-        loss = lumen_loss(outputs[:, 0] * view.length_mm, target) / config.batch_size
+    def step_loss(step: int, _: int) -> tuple[Tensor, float]:
+        views = [draw_lumen_view(vessels[(step * config.batch_size + i) % len(vessels)], config,
+                                 gen, cylinders) for i in range(config.batch_size)]
+        rays_hu, target_mm, length_mm, weight = _stack_views(views, device, dtype)   # (V, ...)
+        graph = batch_graph([view.graph for view in views], model.graph)
+        outputs, prior = model.outputs_and_prior(rays_hu, graph)                      # (V, 1)
+
+        def view_mean_sq(radius: Tensor) -> Tensor:   # mean over views of each view's MSE, mm^2
+            return (weight * (radius[:, 0] * length_mm - target_mm) ** 2).sum()
+
+        loss = view_mean_sq(outputs)
         reported = loss.item()
         if prior is not None and config.prior_weight > 0:      # the graph's own radius, trained too
-            loss = loss + config.prior_weight * lumen_loss(prior[:, 0] * view.length_mm, target) / config.batch_size
+            loss = loss + config.prior_weight * view_mean_sq(prior)
         if prior is not None and config.evidence_weight > 0:   # the ray's own edge, wherever it is
-            evidence = model.evidence_loss(view.rays_hu.to(device), (target / view.length_mm)[:, None])
-            loss = loss + config.evidence_weight * evidence / config.batch_size
+            evidence = model.evidence_loss(rays_hu, (target_mm / length_mm)[:, None], weight)
+            loss = loss + config.evidence_weight * evidence
         return loss, reported
 
     start = time.perf_counter()
     model.train()
-    losses = optimise(optimiser, schedule, config.steps, config.batch_size, view_loss, progress)
+    losses = optimise(optimiser, schedule, config.steps, 1, step_loss, progress)
     return LumenFitLog(losses, time.perf_counter() - start)
+
+
+def _stack_views(views: Sequence[LumenView], device: torch.device,
+                 dtype: torch.dtype) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """The views' rays (V, S) in HU, targets (V,) mm, ray lengths (V,) mm and ray weights (V,)
+    (1 / (rays of its view * views), so a weighted sum is the mean of the views' means), stacked
+    view after view, in `dtype` on `device`."""
+    counts = [view.rays_hu.shape[0] for view in views]
+    per_view = [(view.length_mm, 1.0 / (n * len(views))) for view, n in zip(views, counts)]
+    length_mm, weight = (torch.cat([torch.full((n,), v[k], dtype=torch.float64)
+                                    for n, v in zip(counts, per_view)]) for k in (0, 1))
+    rays_hu = torch.cat([view.rays_hu for view in views]).to(device, dtype)
+    return (rays_hu, torch.cat([view.target_mm for view in views]).to(device, dtype),
+            length_mm.to(device, dtype), weight.to(device, dtype))
 
 
 class LumenPrediction(NamedTuple):

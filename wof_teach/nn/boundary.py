@@ -126,7 +126,7 @@ class BoundaryHead(nn.Module):
         terms = self.terms(rays, prior)
         return self._as_outputs((terms.weights * terms.places).sum(dim=-1))   # (R, B)
 
-    def evidence_loss(self, rays: Tensor, target: Tensor) -> Tensor:
+    def evidence_loss(self, rays: Tensor, target: Tensor, ray_weights: Tensor | None = None) -> Tensor:
         """Cross-entropy of the local evidence alone against where each boundary truly is: a loss
         that reaches the right place however far the prior sits from it.
 
@@ -135,11 +135,12 @@ class BoundaryHead(nn.Module):
         a lumen narrowed by calcified plaque, is never learnt. Here the target position tau
         (clamped to the first and last place) is split linearly between its two neighbouring
         places, y, and the loss is -sum_k y_k log softmax_k(l_k), averaged over rays and
-        boundaries, in nats.
+        boundaries (with `ray_weights`, summed over rays with those weights), in nats.
 
         Shapes:
             rays (R, S) normalised intensities, target (R, B) positions along the ray, ray
-            lengths (the first boundary and the next ones, not the gaps, when nested) -> ().
+            lengths (the first boundary and the next ones, not the gaps, when nested),
+            ray_weights (R,) or None -> ().
         """
         evidence = self.local(rays)                                            # (R, B, S2)
         t = self.local.positions(rays.shape[1], evidence)                      # (S2,)
@@ -148,7 +149,13 @@ class BoundaryHead(nn.Module):
         step = t[1] - t[0]
         u = ((target.clamp(float(t[0]), float(t[-1])) - t[0]) / step)[..., None]   # (R, B, 1)
         labels = (1.0 - (torch.arange(t.numel(), dtype=t.dtype, device=t.device) - u).abs()).clamp(min=0.0)
-        return -(labels * torch.log_softmax(evidence, dim=-1)).sum(dim=-1).mean()
+        per_ray = -(labels * torch.log_softmax(evidence, dim=-1)).sum(dim=-1).mean(dim=1)  # (R,)
+        if ray_weights is None:
+            return per_ray.mean()
+        if ray_weights.shape != per_ray.shape:
+            raise ValueError(f"ray_weights must be (R,) = {tuple(per_ray.shape)}, got "
+                             f"{tuple(ray_weights.shape)}")
+        return (ray_weights.to(per_ray) * per_ray).sum()
 
     def prior_outputs(self, prior: Tensor) -> Tensor:
         """The prior's centres in the form of the outputs (R, B): what the graph alone predicts."""

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Callable, Hashable
+from collections.abc import Callable, Hashable, Sequence
 from dataclasses import dataclass
 from functools import cached_property
 from typing import Any
@@ -292,6 +292,36 @@ def gem_geometry(mesh: Mesh, *, n_rings: int = DEFAULT_N_RINGS) -> GemGeometry:
         raise ValueError(f"mesh must be a wof_teach.priors.Mesh, got {type(mesh).__name__}")
     return mesh.derived((GEOMETRY_KEY, n_rings),
                         lambda m: compute_gem_geometry(m, n_rings=n_rings))
+
+
+def join_gem_geometries(parts: Sequence[GemGeometry]) -> GemGeometry:
+    """The geometry of several meshes joined into one (`priors.join_meshes`), from each part's own:
+    vertices and edges part after part, each part's indices shifted by the parts before it. A GEM
+    layer on the join computes each part exactly as on its own (the ring weights included, which
+    `compute_gem_geometry` scales by each mesh's longest edge).
+
+    Args:
+        parts: geometries of one number of rings, at least one.
+    """
+    if not parts:
+        raise ValueError("join_gem_geometries needs at least one geometry")
+    if len({g.n_rings for g in parts}) > 1:
+        raise ValueError(f"the geometries must have one number of rings, got "
+                         f"{[g.n_rings for g in parts]}")
+    n_edges = [g.edge_index.shape[1] for g in parts]
+    vertex_offsets = torch.tensor([0] + [g.n_vertices for g in parts[:-1]]).cumsum(0).tolist()
+    edge_offsets = torch.tensor([0] + n_edges[:-1]).cumsum(0).tolist()
+    total_edges, degree = sum(n_edges), max(g.in_edges.shape[1] for g in parts)
+    in_edges = []
+    for g, e, off in zip(parts, n_edges, edge_offsets):       # padding (E_i) -> the join's E
+        table = torch.where(g.in_edges < e, g.in_edges + off, total_edges)           # (V_i, D_i)
+        in_edges.append(F.pad(table, (0, degree - table.shape[1]), value=total_edges))
+    joined = GemGeometry(
+        edge_index=torch.cat([g.edge_index + o for g, o in zip(parts, vertex_offsets)], dim=1),
+        **{name: torch.cat([getattr(g, name) for g in parts])
+           for name in ("theta_rad", "edge_length", "transport_rad", "ring_w", "normals", "gauge_x")})
+    joined.__dict__["in_edges"] = torch.cat(in_edges)          # (V, D)
+    return joined
 
 
 def change_gauges(geometry: GemGeometry, g_rad: Tensor) -> GemGeometry:

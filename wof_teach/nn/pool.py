@@ -14,6 +14,7 @@ target-to-source flow (PyG >= 2.0.4), so nothing here goes through a MessagePass
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -65,6 +66,17 @@ def pool_geometry(fine: GemGeometry, coarse: GemGeometry, parent: Tensor) -> Poo
     x_moved = rotate_onto(fine.gauge_x, fine.normals, n_c)                         # (V, 3)
     transport = torch.atan2((x_moved * y_c).sum(1), (x_moved * x_c).sum(1))       # (V,)
     return PoolGeometry(parent=parent, transport_rad=transport, n_coarse=n_coarse)
+
+
+def join_pool_geometries(parts: Sequence[PoolGeometry]) -> PoolGeometry:
+    """The pooling of several meshes joined into one (`priors.join_meshes`): fine and coarse
+    vertices part after part, each part's parents shifted by the coarse vertices before it."""
+    if not parts:
+        raise ValueError("join_pool_geometries needs at least one pooling")
+    offsets = torch.tensor([0] + [p.n_coarse for p in parts[:-1]]).cumsum(0).tolist()
+    return PoolGeometry(parent=torch.cat([p.parent + o for p, o in zip(parts, offsets)]),
+                        transport_rad=torch.cat([p.transport_rad for p in parts]),
+                        n_coarse=sum(p.n_coarse for p in parts))
 
 
 def change_pool_gauges(pool: PoolGeometry, fine_rad: Tensor, coarse_rad: Tensor) -> PoolGeometry:

@@ -15,6 +15,7 @@ features of that level (the skip connection) and runs blocks, up to the fine mes
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import torch
@@ -23,8 +24,10 @@ from torch import Tensor, nn
 from wof_teach.priors import Mesh
 
 from .gem import GEM_MAX_ORDER, GEM_N_SAMPLES, GEM_WIDTH, GEMResBlock
-from .geometry import DEFAULT_N_RINGS, GemGeometry, change_gauges, compute_gem_geometry, gem_geometry
-from .pool import PoolGeometry, change_pool_gauges, pool, pool_geometry, unpool
+from .geometry import (DEFAULT_N_RINGS, GemGeometry, change_gauges, compute_gem_geometry, gem_geometry,
+                       join_gem_geometries)
+from .pool import (PoolGeometry, change_pool_gauges, join_pool_geometries, pool, pool_geometry,
+                   unpool)
 
 UNET_BLOCKS = (GEM_WIDTH, GEM_WIDTH)  # appendix A.3 "conv blocks [16, 16]" at every level
 UNET_DEPTH = 3                        # resolutions, fine to coarse
@@ -58,6 +61,20 @@ class MultiresGeometry:
     levels: tuple[int, ...]               # fine to coarse
     geometries: tuple[GemGeometry, ...]   # one per level
     pools: tuple[PoolGeometry, ...]       # pools[k]: level k -> level k + 1
+
+
+def join_multires_geometries(parts: Sequence[MultiresGeometry]) -> MultiresGeometry:
+    """The levels of several meshes joined into one (`priors.join_meshes`), level by level
+    (`join_gem_geometries`) and pooling by pooling (`join_pool_geometries`); the parts must run
+    at the same levels."""
+    if not parts:
+        raise ValueError("join_multires_geometries needs at least one geometry")
+    if len({g.levels for g in parts}) > 1:
+        raise ValueError(f"the parts must run at the same levels, got {[g.levels for g in parts]}")
+    return MultiresGeometry(
+        levels=parts[0].levels,
+        geometries=tuple(join_gem_geometries(level) for level in zip(*(g.geometries for g in parts))),
+        pools=tuple(join_pool_geometries(pool) for pool in zip(*(g.pools for g in parts))))
 
 
 def change_multires_gauges(geometry: MultiresGeometry, g_rad: tuple[Tensor, ...]) -> MultiresGeometry:

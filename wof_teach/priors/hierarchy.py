@@ -5,6 +5,7 @@ the nearest coarse vertex while a hierarchy is built."""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -127,6 +128,34 @@ class Hierarchy:
         if level == self.level:
             raise ValueError(f"level {level} is the mesh's own level, not a coarse one")
         return i
+
+
+def join_hierarchies(parts: Sequence[Hierarchy]) -> Hierarchy:
+    """The hierarchy of several meshes joined into one (`Mesh.join_meshes`): at every level the
+    vertices of part 0, then those of part 1, and so on, so each index moves by the vertices of
+    the parts before it (fine indices by their fine counts, coarse ones by their level's counts).
+
+    Args:
+        parts: hierarchies of the same level and coarse levels, at least one.
+    """
+    if not parts:
+        raise ValueError("join_hierarchies needs at least one hierarchy")
+    first = parts[0]
+    for i, h in enumerate(parts):
+        if (h.level, h.coarse_levels) != (first.level, first.coarse_levels):
+            raise ValueError(f"part {i} has levels {h.levels}, part 0 {first.levels}: only "
+                             f"hierarchies of the same levels join")
+    fine_offsets = np.cumsum([0] + [h.n_fine for h in parts[:-1]]).tolist()
+    coarse_ids, coarse_faces, parents = [], [], []
+    for k, level in enumerate(first.coarse_levels):
+        counts = [h.n_vertices(level) for h in parts]
+        offsets = np.cumsum([0] + counts[:-1]).tolist()            # e.g. counts 8, 8 -> 0, 8
+        coarse_ids.append(torch.cat([h.coarse_ids[k] + o for h, o in zip(parts, fine_offsets)]))
+        coarse_faces.append(torch.cat([h.coarse_faces[k] + o for h, o in zip(parts, offsets)]))
+        parents.append(torch.cat([h.parents[k] + o for h, o in zip(parts, offsets)]))
+    return Hierarchy(level=first.level, n_fine=sum(h.n_fine for h in parts),
+                     coarse_levels=first.coarse_levels, coarse_ids=tuple(coarse_ids),
+                     coarse_faces=tuple(coarse_faces), parents=tuple(parents))
 
 
 def nearest_parents(fine_pts: np.ndarray, coarse_pts: np.ndarray, *,

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import torch
@@ -43,6 +44,12 @@ class SphereCoords:
     def select(self, ids: Tensor) -> SphereCoords:
         """The coordinates of vertices `ids` (V',) int64, in that order."""
         return SphereCoords(self.directions[ids], self.theta_rad[ids], self.phi_rad[ids])
+
+    @classmethod
+    def join(cls, parts: Sequence[SphereCoords]) -> SphereCoords:
+        """The coordinates of several icospheres joined into one (`join_meshes`), part after part."""
+        return cls(*(torch.cat([getattr(p, name) for p in parts])
+                     for name in ("directions", "theta_rad", "phi_rad")))
 
 
 def spherical_angles_rad(directions: Tensor) -> tuple[Tensor, Tensor]:

@@ -5,7 +5,7 @@ icosphere prior; faces are counter-clockwise seen from outside, so normals point
 
 from __future__ import annotations
 
-from collections.abc import Callable, Hashable
+from collections.abc import Callable, Hashable, Sequence
 from dataclasses import dataclass
 from functools import cached_property
 from typing import TYPE_CHECKING, Any
@@ -14,7 +14,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from .hierarchy import Hierarchy
+from .hierarchy import Hierarchy, join_hierarchies
 
 if TYPE_CHECKING:  # the metadata types live beside the priors that fill them in
     from .icosphere import SphereCoords
@@ -196,6 +196,43 @@ class Mesh:
             sphere=None if self.sphere is None else self.sphere.select(ids),
             rings=None if self.rings is None else self.rings.coarsen(ids, ring_step),
         )
+
+
+def join_meshes(meshes: Sequence[Mesh]) -> Mesh:
+    """Several meshes as one, with no edge between them (PyTorch3D's join_meshes_as_scene): the
+    vertices of mesh 0, then those of mesh 1, ..., each mesh's faces shifted by the vertices before
+    it, and their hierarchies joined level by level (`join_hierarchies`) when every mesh has one.
+
+    A network run on the joined mesh treats each part as the mesh it was, in one call (a batch of
+    views of different shape). The prior's metadata (`sphere`, `rings`) is joined where every
+    mesh has it, for the fine level only: a ring mesh's coarse levels cannot be cut from a join
+    (`at_level`), so a GEM-UNet reads the joined geometry of its parts (`nn.batch_graph`).
+
+    Args:
+        meshes: at least one Mesh; vertices of one dtype.
+
+    Returns:
+        the joined Mesh (sum V_i vertices, sum F_i faces).
+    """
+    if not meshes:
+        raise ValueError("join_meshes needs at least one mesh")
+    if len({m.vertices.dtype for m in meshes}) > 1:
+        raise ValueError(f"the meshes' vertices must share a dtype, got "
+                         f"{sorted({str(m.vertices.dtype) for m in meshes})}")
+    with_hierarchy = [m.hierarchy is not None for m in meshes]
+    if any(with_hierarchy) and not all(with_hierarchy):
+        raise ValueError(f"meshes {[i for i, h in enumerate(with_hierarchy) if not h]} have no "
+                         f"hierarchy and the others have one: join meshes of one kind")
+    offsets = torch.tensor([0] + [m.n_vertices for m in meshes[:-1]]).cumsum(0).tolist()
+
+    def joined(name: str) -> Any:
+        parts = [getattr(m, name) for m in meshes]
+        return None if any(p is None for p in parts) else type(parts[0]).join(parts)
+
+    return Mesh(vertices=torch.cat([m.vertices for m in meshes]),
+                faces=torch.cat([m.faces + o for m, o in zip(meshes, offsets)]),
+                hierarchy=join_hierarchies([m.hierarchy for m in meshes]) if all(with_hierarchy)
+                else None, sphere=joined("sphere"), rings=joined("rings"))
 
 
 def in_edge_table(dst: Tensor, n_vertices: int) -> Tensor:

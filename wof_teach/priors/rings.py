@@ -6,6 +6,7 @@ in rad; cylinder.py and tube.py place the rings in world mm."""
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -67,6 +68,17 @@ class RingFrames:
         """The frames of vertices `ids` (V',) int64, in that order; the rings stay as they are."""
         return RingFrames(self.ring[ids], self.angle_rad[ids], self.arclength_mm, self.origins_mm,
                           self.tangents, self.normals, self.binormals)
+
+    @classmethod
+    def join(cls, parts: Sequence[RingFrames]) -> RingFrames:
+        """The frames of several ring meshes joined into one (`join_meshes`): rings and vertices
+        part after part, each part's ring index shifted by the rings before it. Only the fine
+        level's frames: a joined mesh's coarse levels are its parts' (`nn.batch_graph`)."""
+        offsets = torch.tensor([0] + [p.origins_mm.shape[0] for p in parts[:-1]]).cumsum(0)
+        return cls(torch.cat([p.ring + int(o) for p, o in zip(parts, offsets)]),
+                   *(torch.cat([getattr(p, name) for p in parts])
+                     for name in ("angle_rad", "arclength_mm", "origins_mm", "tangents", "normals",
+                                  "binormals")))
 
     def coarsen(self, ids: Tensor, ring_step: int) -> RingFrames:
         """The frames of a coarser level: vertices `ids` (V_k,), which all sit on every
