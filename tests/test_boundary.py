@@ -36,22 +36,27 @@ def _head_with(logits: torch.Tensor, nested: bool = False,
     return head
 
 
-def test_logit_j_sits_on_sample_2j_plus_1():
-    """An impulse at sample 2j + 1 (of 1..S; raycast puts sample k at k * step) peaks at logit j,
-    and `positions` puts logit j at (2j + 1) / S of the ray."""
-    local = LocalEvidence(1, width=1, dilations=())
+@pytest.mark.parametrize("stride", [2, 1])
+def test_logit_j_sits_on_sample_stride_j_plus_1(stride):
+    """An impulse at sample stride j + 1 (of 1..S; raycast puts sample k at k * step) peaks at
+    logit j, and `positions` puts logit j at (stride j + 1) / S of the ray: every other sample
+    by default, every sample with stride 1 (S logits)."""
+    local = LocalEvidence(1, width=1, dilations=(), stride=stride)
     with torch.no_grad():
         local.layers[0].weight[:] = torch.tensor([1.0, 2.0, 3.0, 2.0, 1.0])
         local.layers[0].bias.zero_()
         local.layers[-1].weight.fill_(1.0)
         local.layers[-1].bias.zero_()
-    for j in (0, 5, S // 2 - 1):
+    for j in (0, 5, S // stride - 1):
         rays = torch.zeros(1, S)
-        rays[0, 2 * j] = 1.0                                   # 0-based index 2j: sample 2j + 1
+        rays[0, stride * j] = 1.0                              # 0-based index: sample stride j + 1
         with torch.no_grad():
             out = local(rays)[0, 0]
+        assert out.shape == (S // stride,)
         assert int(out.argmax()) == j and float(out[j]) == 3.0
-        assert float(local.positions(S, out)[j]) == pytest.approx((2 * j + 1) / S)
+        assert float(local.positions(S, out)[j]) == pytest.approx((stride * j + 1) / S)
+    with pytest.raises(ValueError, match="stride must be 1"):
+        LocalEvidence(1, stride=3)
 
 
 def test_flat_evidence_gives_the_discrete_gaussian_mean():
@@ -171,6 +176,24 @@ def test_evidence_loss_is_the_cross_entropy_of_the_split_target():
         assert float(loss) == pytest.approx(float(expected), abs=1e-12)
     with pytest.raises(ValueError, match=r"target must be \(R, B\) = \(1, 1\)"):
         head.evidence_loss(rays, torch.zeros(1, 2, dtype=torch.float64))
+
+
+def test_ray_weights_sum_the_rays_losses_with_those_weights():
+    """Two rays with their own targets: weights (1, 0) give the first ray's loss alone, (1/2,
+    1/2) the mean (the default), (0.25, 0.75) the weighted sum; weights of another shape are
+    refused."""
+    logits = torch.randn(2, 1, S // 2, dtype=torch.float64, generator=torch.Generator().manual_seed(1))
+    head = _head_with(logits)
+    rays = torch.zeros(2, S, dtype=torch.float64)
+    target = torch.tensor([[0.3], [0.7]], dtype=torch.float64)
+    each = [float(_head_with(logits[i:i + 1]).evidence_loss(rays[:1], target[i:i + 1])) for i in range(2)]
+    for weights, expected in (((1.0, 0.0), each[0]), ((0.5, 0.5), (each[0] + each[1]) / 2),
+                              ((0.25, 0.75), 0.25 * each[0] + 0.75 * each[1])):
+        loss = head.evidence_loss(rays, target, torch.tensor(weights, dtype=torch.float64))
+        assert float(loss) == pytest.approx(expected, abs=1e-12)
+    assert float(head.evidence_loss(rays, target)) == pytest.approx((each[0] + each[1]) / 2, abs=1e-12)
+    with pytest.raises(ValueError, match=r"ray_weights must be \(R,\) = \(2,\)"):
+        head.evidence_loss(rays, target, torch.ones(3, dtype=torch.float64))
 
 
 def test_evidence_loss_teaches_an_edge_the_prior_sits_far_from():

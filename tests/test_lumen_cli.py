@@ -13,7 +13,7 @@ from test_train_lumen import vessel_subject
 from wof_teach import cli, io, pipeline
 from wof_teach.io.subject import Centerline
 from wof_teach.surfaces import read_mesh
-from wof_teach.train_lumen import LUMEN_PRIOR_WIDTH, LumenFitConfig, build_lumen_model
+from wof_teach.train_lumen import LUMEN_EVIDENCE_STRIDE, LUMEN_PRIOR_WIDTH, LumenFitConfig, build_lumen_model
 
 
 @pytest.fixture(scope="module")
@@ -39,7 +39,8 @@ def test_the_checkpoint_keeps_the_graph_prior_vessels_and_schedule(model_path, f
     fitted = pipeline.load_fitted(model_path)
     assert isinstance(fitted, pipeline.LumenFitted)
     assert fitted.record["task"] == "lumen" and fitted.record["model_spec"] == {
-        "graph": "gat", "encoder": "conv-pos", "head": "boundary", "prior_width": LUMEN_PRIOR_WIDTH}
+        "graph": "gat", "encoder": "conv-pos", "head": "boundary", "prior_width": LUMEN_PRIOR_WIDTH,
+        "evidence_stride": LUMEN_EVIDENCE_STRIDE}
     assert fitted.model.head is not None and fitted.model.encoder.position
     assert fitted.config == LumenFitConfig(prior="cylinder", steps=2, seed=3)
     assert fitted.record["training"]["vessels"] == ["LAD"]          # --vessel: the paper's CL

@@ -74,16 +74,16 @@ def test_one_shot_folds_quick_runs_the_voxel_cnn_beside_a_sphere_model(tmp_path)
 
 def test_lumen_folds_quick_grades_stenoses_and_leaks_beside_the_trivial_tube(tmp_path):
     out = tmp_path / "lumen.json"
-    options = ["--paint-copies", "2", "--evidence-weight", "0.1"]
+    options = ["--paint-copies", "2", "--evidence-weight", "0.1", "--evidence-stride", "1"]
     run(["tools/lumen_folds.py", "--quick", "--modes", "cl", "--models", "gat:cylinder", "--threads", "1",
          "--cache", str(tmp_path / "cache"), "--out", str(out), *options])
     result = json.loads(out.read_text())
     assert result["runs"][0]["commit"] and result["settings"]["steps"] == 2
-    label = "gat:cylinder conv-pos+boundary x2 evidence 0.1"         # the default encoder and head
+    label = "gat:cylinder conv-pos+boundary x2 evidence 0.1 stride 1"   # the default encoder and head
     fold = result["modes"]["cl"][label][0]
     assert fold["encoder"] == "conv-pos" and fold["head"] == "boundary" and fold["paint_every_mm"] == 10.0
     assert fold["paint_copies"] == 2 and fold["evidence_weight"] == 0.1 and fold["grading_patches"] == 3
-    assert fold["prior_width"] == LUMEN_PRIOR_WIDTH
+    assert fold["prior_width"] == LUMEN_PRIOR_WIDTH and fold["evidence_stride"] == 1
     assert len(fold["vessels"]) == 1 and len(fold["test"]) == 2 == len(fold["trivial"])
     assert set(fold["test"][0]) == {"lumen", "lumen_in_reach"}
     assert set(fold["test"][0]["lumen"]) == {"dsc", "assd_mm", "hd95_mm"}

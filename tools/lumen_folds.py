@@ -59,7 +59,8 @@ QUICK = dict(folds=1, n_test=2, n_grade=3, steps=2, batch_size=2)
 IN_REACH = "lumen_in_reach"     # the reference within RAY_LENGTH_MM of a centerline (see scores)
 # the fit options a row's label names when given (after "graph:prior encoder+head")
 LABELLED = (("paint_every_mm", " paint {:g} mm"), ("paint_copies", " x{}"),
-            ("evidence_weight", " evidence {:g}"), ("prior_width", " width {:g}"))
+            ("evidence_weight", " evidence {:g}"), ("prior_width", " width {:g}"),
+            ("evidence_stride", " stride {}"))
 
 
 def patch_folders(cache: Path, cohort_seed: int, n: int) -> list[Path]:
@@ -176,7 +177,8 @@ def run_fold(model: str, mode: str, train_dir: Path, test_dirs: list[Path], grad
                                paint_copies=config.paint_copies, seed=seed)
     torch.manual_seed(seed)
     net = build_lumen_model(graph, encoder=args.encoder, head=args.head,
-                            **({} if args.prior_width is None else {"prior_width": args.prior_width}))
+                            **{k: getattr(args, k) for k in ("prior_width", "evidence_stride")
+                               if getattr(args, k) is not None})
     log = fit_lumen(net, vessels, config)
     chosen = [c for c in train_subject.centerlines if names is None or c.name in names]
     train_radius = mean_radius_mm([lumen_targets_mm(vessels[0].masks, vessel_rays(c, prior)) for c in chosen])
@@ -211,6 +213,7 @@ def run_fold(model: str, mode: str, train_dir: Path, test_dirs: list[Path], grad
             "vessels": [v.name for v in vessels if not v.painted], "paint_every_mm": config.paint_every_mm,
             "paint_copies": config.paint_copies, "evidence_weight": config.evidence_weight,
             "prior_width": net.head.prior_width if net.head is not None else None,
+            "evidence_stride": net.head.local.stride if net.head is not None else None,
             "train_radius_mm": train_radius,
             "fit_seconds": log.seconds, "predict_seconds_per_subject": float(np.median(seconds)),
             "final_loss_mm2": float(np.mean(log.losses[-10:])), "own_scan": own, "test": tests,
@@ -285,6 +288,9 @@ def main() -> None:
                         help="a boundary head's evidence loss weight, mm^2 per nat (default LumenFitConfig's)")
     parser.add_argument("--prior-width", type=float,
                         help="the boundary head's prior width, ray lengths (default train_lumen.LUMEN_PRIOR_WIDTH)")
+    parser.add_argument("--evidence-stride", type=int, choices=[1, 2],
+                        help="the boundary head's evidence on every sample (1) or every other (2; "
+                             "default train_lumen.LUMEN_EVIDENCE_STRIDE)")
     parser.add_argument("--n-grade", type=int, default=40,
                         help="unseen patches whose stenoses are graded and leaks measured (the "
                              "first --n-test of them also scored; at least --n-test)")

@@ -26,7 +26,7 @@ from wof_teach.tasks import TASKS, SphereTask, get_task
 from wof_teach.tasks.lumen import LUMEN
 from wof_teach.schedule import cycles_steps
 from wof_teach.train import FitConfig, FitLog, fit, paper_config, predict, training_scan, with_harmonic_degrees
-from wof_teach.train_lumen import (LUMEN_PRIOR_WIDTH, LumenFitConfig, build_lumen_model, fit_lumen, predict_lumen,
+from wof_teach.train_lumen import (LUMEN_EVIDENCE_STRIDE, LUMEN_PRIOR_WIDTH, LumenFitConfig, build_lumen_model, fit_lumen, predict_lumen,
                                    training_vessels)
 
 MESHES_DIR = "meshes"
@@ -208,7 +208,8 @@ def fit_lumen_checkpoint(train_paths: Sequence[str | Path], out: str | Path, *, 
         provenance: plain values stored under the record's "provenance".
     """
     spec = {"graph": graph or LUMEN_DEFAULT_GRAPH, "encoder": encoder or LUMEN_DEFAULT_ENCODER,
-            "head": head or LUMEN_DEFAULT_HEAD, "prior_width": LUMEN_PRIOR_WIDTH}
+            "head": head or LUMEN_DEFAULT_HEAD, "prior_width": LUMEN_PRIOR_WIDTH,
+            "evidence_stride": LUMEN_EVIDENCE_STRIDE}
     config = LumenFitConfig(**{"prior": prior or "tube", "seed": seed,
                                **({} if steps is None else {"steps": steps}), **config_changes})
     out = _checked_output_file(out, "--out")

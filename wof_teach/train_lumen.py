@@ -103,15 +103,18 @@ class LumenFitConfig:
 LUMEN_ENCODERS = ("conv", "conv-pos")     # the paper's 1D encoder; with a ray-position channel
 LUMEN_HEADS = ("linear", "boundary")       # the paper's linear read-out; nn.BoundaryHead
 LUMEN_PRIOR_WIDTH = 0.06                   # the boundary head's prior width, ray lengths (0.38 mm)
+LUMEN_EVIDENCE_STRIDE = 2                  # its evidence scores every other sample (0.4 mm apart)
 
 
 def build_lumen_model(graph: str = "gem-unet", *, encoder: str = "conv", head: str = "linear",
-                      prior_width: float = LUMEN_PRIOR_WIDTH) -> SphereModel:
+                      prior_width: float = LUMEN_PRIOR_WIDTH,
+                      evidence_stride: int = LUMEN_EVIDENCE_STRIDE) -> SphereModel:
     """A fresh tube model: the paper's tube ray encoder (TUBE_BLOCKS, 32 samples; "conv-pos" adds
     each sample's place along the ray as a second channel) and a graph network with one output
     per ray, the radius in units of the ray length: read out linearly (the paper) or, with head
     "boundary", placed on the ray's own samples by an `nn.BoundaryHead` around the graph's
-    prediction (prior width `prior_width` ray lengths)."""
+    prediction (prior width `prior_width` ray lengths; its evidence on every `evidence_stride`-th
+    sample, `nn.LocalEvidence`)."""
     if graph not in GRAPHS:
         raise ValueError(f"graph {graph!r}: expected one of {sorted(GRAPHS)}")
     if encoder not in LUMEN_ENCODERS or head not in LUMEN_HEADS:
@@ -120,7 +123,7 @@ def build_lumen_model(graph: str = "gem-unet", *, encoder: str = "conv", head: s
     rays = RayEncoder(TUBE_BLOCKS, position=encoder == "conv-pos")
     if head == "linear":
         return SphereModel(rays, GRAPHS[graph](rays.out_channels, 1))
-    boundary = BoundaryHead(1, prior_width=prior_width)
+    boundary = BoundaryHead(1, prior_width=prior_width, stride=evidence_stride)
     return SphereModel(rays, GRAPHS[graph](rays.out_channels, boundary.prior_channels), boundary)
 
 

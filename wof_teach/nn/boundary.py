@@ -25,33 +25,38 @@ LOCAL_DILATIONS = (1, 2, 4)     # after the stride-2 input layer: it sees 61 sam
 
 
 class LocalEvidence(nn.Module):
-    """A small 1D CNN that scores every other sample of a ray as the place of each boundary.
+    """A small 1D CNN that scores every `stride`-th sample of a ray as the place of each boundary.
 
-    A stride-2 convolution, then dilated convolutions with ReLU, then a 1x1 convolution to one
-    logit per boundary. Output j sits on input sample 2j + 1 (of 1..S): the stride-2 kernel of
-    width 5 and padding 2 is centred there.
+    A strided convolution, then dilated convolutions with ReLU, then a 1x1 convolution to one
+    logit per boundary. Output j sits on input sample stride j + 1 (of 1..S): the kernel of
+    width 5 and padding 2 is centred there. Stride 2 (the default: every other sample) for the
+    sphere tasks' long rays; stride 1 scores every sample, for boundaries a few samples from
+    the ray's start (a narrowed coronary lumen, 3 samples of 0.2 mm).
 
     Shapes:
-        rays (R, S) -> logits (R, B, ceil(S / 2)).
+        rays (R, S) -> logits (R, B, ceil(S / stride)).
     """
 
     def __init__(self, n_boundaries: int, *, width: int = LOCAL_WIDTH, kernel: int = LOCAL_KERNEL,
-                 dilations: tuple[int, ...] = LOCAL_DILATIONS) -> None:
+                 dilations: tuple[int, ...] = LOCAL_DILATIONS, stride: int = 2) -> None:
         super().__init__()
+        if stride not in (1, 2):
+            raise ValueError(f"stride must be 1 (every sample) or 2 (every other), got {stride!r}")
         pad = kernel // 2
-        layers: list[nn.Module] = [nn.Conv1d(1, width, kernel, stride=2, padding=pad), nn.ReLU()]
+        self.stride = stride
+        layers: list[nn.Module] = [nn.Conv1d(1, width, kernel, stride=stride, padding=pad), nn.ReLU()]
         for d in dilations:
             layers += [nn.Conv1d(width, width, kernel, padding=d * pad, dilation=d), nn.ReLU()]
         layers.append(nn.Conv1d(width, n_boundaries, 1))
         self.layers = nn.Sequential(*layers)
 
     def forward(self, rays: Tensor) -> Tensor:
-        return self.layers(rays[:, None, :])                    # (R, B, ceil(S / 2))
+        return self.layers(rays[:, None, :])                    # (R, B, ceil(S / stride))
 
     def positions(self, n_samples: int, like: Tensor) -> Tensor:
-        """(ceil(S / 2),) where each logit sits along the ray, ray lengths: (2j + 1) / S."""
-        j = torch.arange((n_samples + 1) // 2, dtype=like.dtype, device=like.device)
-        return (2 * j + 1) / n_samples
+        """(ceil(S / stride),) where each logit sits along the ray, ray lengths: (stride j + 1) / S."""
+        j = torch.arange(-(-n_samples // self.stride), dtype=like.dtype, device=like.device)
+        return (self.stride * j + 1) / n_samples
 
 
 class BoundaryTerms(NamedTuple):
@@ -96,14 +101,14 @@ class BoundaryHead(nn.Module):
     """
 
     def __init__(self, n_boundaries: int, *, nested: bool = False, channels: int = LOCAL_WIDTH,
-                 prior_width: float = PRIOR_WIDTH) -> None:
+                 prior_width: float = PRIOR_WIDTH, stride: int = 2) -> None:
         super().__init__()
         if n_boundaries < 1:
             raise ValueError(f"n_boundaries must be at least 1, got {n_boundaries}")
         if not prior_width > 0:
             raise ValueError(f"prior_width must be positive (ray lengths), got {prior_width}")
         self.n_boundaries, self.nested, self.prior_width = n_boundaries, nested, prior_width
-        self.local = LocalEvidence(n_boundaries, width=channels)
+        self.local = LocalEvidence(n_boundaries, width=channels, stride=stride)
 
     @property
     def prior_channels(self) -> int:
@@ -126,7 +131,8 @@ class BoundaryHead(nn.Module):
         terms = self.terms(rays, prior)
         return self._as_outputs((terms.weights * terms.places).sum(dim=-1))   # (R, B)
 
-    def evidence_loss(self, rays: Tensor, target: Tensor, ray_weights: Tensor | None = None) -> Tensor:
+    def evidence_loss(self, rays: Tensor, target: Tensor,
+                      ray_weights: Tensor | None = None) -> Tensor:
         """Cross-entropy of the local evidence alone against where each boundary truly is: a loss
         that reaches the right place however far the prior sits from it.
 
