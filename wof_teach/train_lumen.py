@@ -311,10 +311,10 @@ def _stack_views(views: Sequence[LumenView], device: torch.device,
     """The views' rays (V, S) in HU, targets (V,) mm, ray lengths (V,) mm and ray weights (V,)
     (1 / (rays of its view * views), so a weighted sum is the mean of the views' means), stacked
     view after view, in `dtype` on `device`."""
-    counts = [view.rays_hu.shape[0] for view in views]
-    per_view = [(view.length_mm, 1.0 / (n * len(views))) for view, n in zip(views, counts)]
-    length_mm, weight = (torch.cat([torch.full((n,), v[k], dtype=torch.float64)
-                                    for n, v in zip(counts, per_view)]) for k in (0, 1))
+    counts = torch.tensor([view.rays_hu.shape[0] for view in views])                    # (B,)
+    length_mm = torch.tensor([view.length_mm for view in views], dtype=torch.float64)
+    length_mm = length_mm.repeat_interleave(counts)                                       # (V,)
+    weight = (1.0 / (counts * len(views))).to(torch.float64).repeat_interleave(counts)   # (V,)
     rays_hu = torch.cat([view.rays_hu for view in views]).to(device, dtype)
     return (rays_hu, torch.cat([view.target_mm for view in views]).to(device, dtype),
             length_mm.to(device, dtype), weight.to(device, dtype))
