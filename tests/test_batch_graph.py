@@ -20,7 +20,7 @@ from wof_teach.priors import Mesh, icosphere, join_meshes, tube
 
 def bent_tube(n_rings: int, bend_mm: float) -> Mesh:
     """A tube of `n_rings` rings 0.5 mm apart, level 2, on an arc of radius `bend_mm` (float64)."""
-    s = torch.linspace(0.0, 0.5 * (n_rings - 1), 200, dtype=torch.float64)
+    s = torch.linspace(0.0, 0.5 * (n_rings - 1) + 0.01, 200, dtype=torch.float64)  # no ring lost
     points = torch.stack([bend_mm * (1 - torch.cos(s / bend_mm)), torch.zeros_like(s),
                           bend_mm * torch.sin(s / bend_mm)], 1)
     return tube(points, 2, radius_mm=6.4, ray_length_mm=6.4)
@@ -128,3 +128,13 @@ def test_batch_graph_refuses_what_it_cannot_join():
     with pytest.raises(ValueError, match="same levels"):
         join_multires_geometries([GEMUNet(3, 1, blocks=(4,)).geometry(bent_tube(9, 15.0)),
                                   GEMUNet(3, 1, blocks=(4,)).geometry(icosphere(3))])
+
+
+def test_a_join_of_ring_meshes_has_no_coarse_levels_of_its_own():
+    """Tubes of 9 and 17 rings joined: ring 9 of the join is the second tube's first, not on every
+    4th ring, so cutting a coarse level from the join is refused by name (batch_graph joins the
+    parts' own levels instead)."""
+    joined = join_meshes([bent_tube(9, 15.0), bent_tube(17, 40.0)])
+    assert joined.rings.origins_mm.shape[0] == 26 and int(joined.rings.ring.max()) == 25
+    with pytest.raises(ValueError, match="join_meshes, keeps only its fine level"):
+        joined.at_level(0)

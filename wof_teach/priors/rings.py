@@ -84,7 +84,11 @@ class RingFrames:
         """The frames of a coarser level: vertices `ids` (V_k,), which all sit on every
         `ring_step`-th ring, renumbered so coarse ring i is this ring i * ring_step."""
         ring = self.ring[ids]
-        assert bool((ring % ring_step == 0).all()), "coarse vertices sit on every ring_step-th ring"
+        if not bool((ring % ring_step == 0).all()):
+            raise ValueError(f"these rings have no level {ring_step} times coarser: its vertices do "
+                             f"not all sit on every {ring_step}-th ring (a join of ring meshes, "
+                             f"join_meshes, keeps only its fine level; nn.batch_graph joins the "
+                             f"parts' coarse levels)")
         n_coarse = (self.origins_mm.shape[0] - 1) // ring_step + 1
         keep = torch.arange(n_coarse) * ring_step  # (R_k,) e.g. step 4: rings 0, 4, 8, ...
         return RingFrames(ring // ring_step, self.angle_rad[ids], self.arclength_mm[keep],
