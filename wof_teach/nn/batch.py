@@ -26,14 +26,11 @@ def batch_graph(meshes: Sequence[Mesh], network: nn.Module) -> Mesh:
     by the parts' vertex counts.
 
     Raises:
-        ValueError: for another network, or parts a GEM-UNet would run at different levels.
+        ValueError: for another network, or parts a GEM-UNet would run at different levels
+            (`join_multires_geometries`).
     """
     joined = join_meshes(meshes)
     if isinstance(network, GEMUNet):
-        levels = {network.mesh_levels(m) for m in meshes}
-        if len(levels) > 1:
-            raise ValueError(f"the GEM-UNet runs the meshes at different levels {sorted(levels)}: "
-                             f"only meshes of one hierarchy batch")
         geometry = join_multires_geometries([network.geometry(m) for m in meshes])
         if network.mesh_levels(joined) != geometry.levels:     # what its forward will look up
             raise ValueError(f"the joined mesh would run at levels {network.mesh_levels(joined)}, "

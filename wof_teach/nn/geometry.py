@@ -22,7 +22,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from wof_teach.priors import Mesh, in_edge_table, side_keys
+from wof_teach.priors import Mesh, in_edge_table, side_keys, start_offsets
 
 DEFAULT_N_RINGS = 2
 GEOMETRY_KEY = "gem_geometry"  # key of the geometry kept on a Mesh, with the number of rings
@@ -309,8 +309,8 @@ def join_gem_geometries(parts: Sequence[GemGeometry]) -> GemGeometry:
         raise ValueError(f"the geometries must have one number of rings, got "
                          f"{[g.n_rings for g in parts]}")
     n_edges = [g.edge_index.shape[1] for g in parts]
-    vertex_offsets = torch.tensor([0] + [g.n_vertices for g in parts[:-1]]).cumsum(0).tolist()
-    edge_offsets = torch.tensor([0] + n_edges[:-1]).cumsum(0).tolist()
+    vertex_offsets = start_offsets([g.n_vertices for g in parts])
+    edge_offsets = start_offsets(n_edges)
     total_edges, degree = sum(n_edges), max(g.in_edges.shape[1] for g in parts)
     in_edges = []
     for g, e, off in zip(parts, n_edges, edge_offsets):       # padding (E_i) -> the join's E

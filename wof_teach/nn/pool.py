@@ -22,6 +22,8 @@ import torch
 from torch import Tensor
 
 from .gem_kernel import rotate_features
+from wof_teach.priors import start_offsets
+
 from .geometry import GemGeometry, rotate_onto
 
 
@@ -73,7 +75,7 @@ def join_pool_geometries(parts: Sequence[PoolGeometry]) -> PoolGeometry:
     vertices part after part, each part's parents shifted by the coarse vertices before it."""
     if not parts:
         raise ValueError("join_pool_geometries needs at least one pooling")
-    offsets = torch.tensor([0] + [p.n_coarse for p in parts[:-1]]).cumsum(0).tolist()
+    offsets = start_offsets([p.n_coarse for p in parts])
     return PoolGeometry(parent=torch.cat([p.parent + o for p, o in zip(parts, offsets)]),
                         transport_rad=torch.cat([p.transport_rad for p in parts]),
                         n_coarse=sum(p.n_coarse for p in parts))

@@ -130,6 +130,12 @@ class Hierarchy:
         return i
 
 
+def start_offsets(counts: Sequence[int]) -> list[int]:
+    """Where each part starts when parts of these sizes are laid end to end: e.g. 8, 8, 5 -> 0, 8,
+    16 (the shift of every index of a part in a join)."""
+    return np.cumsum([0, *counts[:-1]]).tolist()
+
+
 def join_hierarchies(parts: Sequence[Hierarchy]) -> Hierarchy:
     """The hierarchy of several meshes joined into one (`Mesh.join_meshes`): at every level the
     vertices of part 0, then those of part 1, and so on, so each index moves by the vertices of
@@ -145,11 +151,10 @@ def join_hierarchies(parts: Sequence[Hierarchy]) -> Hierarchy:
         if (h.level, h.coarse_levels) != (first.level, first.coarse_levels):
             raise ValueError(f"part {i} has levels {h.levels}, part 0 {first.levels}: only "
                              f"hierarchies of the same levels join")
-    fine_offsets = np.cumsum([0] + [h.n_fine for h in parts[:-1]]).tolist()
+    fine_offsets = start_offsets([h.n_fine for h in parts])
     coarse_ids, coarse_faces, parents = [], [], []
     for k, level in enumerate(first.coarse_levels):
-        counts = [h.n_vertices(level) for h in parts]
-        offsets = np.cumsum([0] + counts[:-1]).tolist()            # e.g. counts 8, 8 -> 0, 8
+        offsets = start_offsets([h.n_vertices(level) for h in parts])
         coarse_ids.append(torch.cat([h.coarse_ids[k] + o for h, o in zip(parts, fine_offsets)]))
         coarse_faces.append(torch.cat([h.coarse_faces[k] + o for h, o in zip(parts, offsets)]))
         parents.append(torch.cat([h.parents[k] + o for h, o in zip(parts, offsets)]))

@@ -14,7 +14,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from .hierarchy import Hierarchy, join_hierarchies
+from .hierarchy import Hierarchy, join_hierarchies, start_offsets
 
 if TYPE_CHECKING:  # the metadata types live beside the priors that fill them in
     from .icosphere import SphereCoords
@@ -223,7 +223,7 @@ def join_meshes(meshes: Sequence[Mesh]) -> Mesh:
     if any(with_hierarchy) and not all(with_hierarchy):
         raise ValueError(f"meshes {[i for i, h in enumerate(with_hierarchy) if not h]} have no "
                          f"hierarchy and the others have one: join meshes of one kind")
-    offsets = torch.tensor([0] + [m.n_vertices for m in meshes[:-1]]).cumsum(0).tolist()
+    offsets = start_offsets([m.n_vertices for m in meshes])
 
     def joined(name: str) -> Any:
         parts = [getattr(m, name) for m in meshes]

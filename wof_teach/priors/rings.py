@@ -14,7 +14,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from .hierarchy import Hierarchy, nearest_parents
+from .hierarchy import Hierarchy, nearest_parents, start_offsets
 
 TRIANGULATIONS = ("right", "equilateral")
 BASE_ANGLES = 3  # level 0: a triangular cross-section; every level doubles the angles (48 at 4)
@@ -74,8 +74,8 @@ class RingFrames:
         """The frames of several ring meshes joined into one (`join_meshes`): rings and vertices
         part after part, each part's ring index shifted by the rings before it. Only the fine
         level's frames: a joined mesh's coarse levels are its parts' (`nn.batch_graph`)."""
-        offsets = torch.tensor([0] + [p.origins_mm.shape[0] for p in parts[:-1]]).cumsum(0)
-        return cls(torch.cat([p.ring + int(o) for p, o in zip(parts, offsets)]),
+        offsets = start_offsets([p.origins_mm.shape[0] for p in parts])
+        return cls(torch.cat([p.ring + o for p, o in zip(parts, offsets)]),
                    *(torch.cat([getattr(p, name) for p in parts])
                      for name in ("angle_rad", "arclength_mm", "origins_mm", "tangents", "normals",
                                   "binormals")))
