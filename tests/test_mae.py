@@ -200,6 +200,23 @@ def test_frozen_encoder_drops_in_for_the_ray_encoder():
         encoder(torch.randn(40, 16))
 
 
+def test_frozen_encoder_encodes_stacked_views_each_on_its_own():
+    """Two views of the template stacked (a batch of views run as one graph) give each view's
+    own embeddings: the transformer attends within a view, never across; rows that are not a
+    whole number of views are refused."""
+    model = mae.SphereMAE(TINY)
+    encoder = mae.FrozenMAEEncoder(model, icosphere(1).sphere.directions)
+    a, b = torch.randn(42, 16), torch.randn(42, 16)
+    both = encoder(torch.cat([a, b]))
+    assert both.shape == (84, TINY.width)
+    torch.testing.assert_close(both[:42], encoder(a))
+    torch.testing.assert_close(both[42:], encoder(b))
+    assert not torch.allclose(encoder(a), encoder(torch.cat([a[:21], b[21:]]))[:42])   # rays matter
+    for rows in (0, 41, 43, 85):
+        with pytest.raises(ValueError, match=r"n views of them stacked"):
+            encoder(torch.randn(rows, 16))
+
+
 # --- checkpoints --------------------------------------------------------------------------------
 
 def test_checkpoint_round_trip_with_weights_only(tmp_path):

@@ -129,3 +129,44 @@ def test_a_boundary_fit_trains_its_prior_on_the_task_loss_too(small_subject):
     local = [torch.equal(a, b) for a, b in zip(without.head.parameters(), with_prior.head.parameters())]
     graph = [torch.equal(a, b) for a, b in zip(without.graph.parameters(), with_prior.graph.parameters())]
     assert all(local) and not all(graph)
+
+
+def test_a_batched_step_is_the_step_of_its_views_one_by_one(small_subject):
+    """train.fit runs a step's views as one graph (copies of the template joined); the same step
+    written view by view (each view's LV loss and its prior's, the mean over views) leaves the
+    same gradient. The LV loss is not a mean over rays (its myocardium term is balanced over the
+    rays that cross the wall), so a loss over all the batch's rays at once would not agree; the
+    MAE encodes each view on its own (a transformer over one view's rays)."""
+    from wof_teach import augment
+    from wof_teach.model import ModelSpec, build_model
+    from wof_teach.tasks import get_task
+    from wof_teach.train import fit, training_scan, view_batch
+
+    task = get_task("lv-myo")
+    config = FitConfig(steps=1, batch_size=3, level=2, learning_rate=3e-3, seed=4, shift_mm=5.0)
+    spec = ModelSpec("gem-unet", "mae", 2, 2, head="boundary")
+    torch.manual_seed(0)
+    batched, one_by_one = build_model(spec), build_model(spec)
+    one_by_one.load_state_dict(batched.state_dict())
+    scan = training_scan(small_subject, task)
+    log = fit(batched, task, [scan], config)
+
+    gen = torch.Generator().manual_seed(config.seed)
+    template = priors.icosphere(2)
+    directions = priors.icosphere(2, dtype=torch.float64).sphere.directions
+    one_by_one.train()
+    reported = 0.0
+    for _ in range(3):
+        rays, target, length_mm = view_batch(scan, task, directions, augment.draw_view(config.views, gen),
+                                             config, gen)
+        out, prior = one_by_one.outputs_and_prior(rays, template)
+        target = target.float()
+        loss = task.loss(out * length_mm, target)
+        reported += loss.item() / 3
+        ((loss + task.loss(prior * length_mm, target)) / 3).backward()
+    assert log.losses[0] == pytest.approx(reported, rel=1e-5)          # the outputs' loss, mm
+    trained = [(n, p) for n, p in batched.named_parameters() if p.requires_grad]
+    assert trained and all(p.grad is None for p in batched.encoder.parameters())
+    for (name, a), b in zip(trained, [p for p in one_by_one.parameters() if p.requires_grad]):
+        scale = float(b.grad.abs().max())       # the last evidence bias's is ~1e-6 (a softmax shift)
+        torch.testing.assert_close(a.grad, b.grad, rtol=1e-4, atol=1e-5 * scale + 1e-7, msg=name)

@@ -272,11 +272,13 @@ class SphereMAE(nn.Module):
 
 
 class FrozenMAEEncoder(nn.Module):
-    """A pretrained MAE encoder in the place of a RayEncoder: rays (V, S) -> embeddings (V, width).
+    """A pretrained MAE encoder in the place of a RayEncoder: rays (n V, S) -> embeddings (n V, width).
 
     Its weights are frozen (requires_grad False), so train.SphereModel(FrozenMAEEncoder(...), graph)
     trains only the graph network. The token positions are the template's own directions: ray v of
-    the input must be the ray of template vertex v, as train.fit_sphere casts them.
+    the input must be the ray of template vertex v, as train.fit_sphere casts them. Several views
+    of the template may come stacked, view after view (train.fit's batch, a joined graph); each
+    is encoded on its own, as the transformer sees one view's rays at a time.
 
     Args:
         mae: a pretrained SphereMAE (only its encoder is kept).
@@ -292,10 +294,11 @@ class FrozenMAEEncoder(nn.Module):
 
     def forward(self, rays: Tensor) -> Tensor:
         v = len(self.positions_sh)
-        if rays.shape != (v, self.n_samples):
-            raise ValueError(f"rays must be ({v}, {self.n_samples}), one per template vertex, "
-                             f"got shape {tuple(rays.shape)}")
-        return self.encoder(rays[None], self.positions_sh.to(rays.dtype))[0]          # (V, C)
+        if rays.ndim != 2 or rays.shape[1] != self.n_samples or len(rays) == 0 or len(rays) % v:
+            raise ValueError(f"rays must be ({v}, {self.n_samples}), one per template vertex (or n views "
+                             f"of them stacked, (n * {v}, {self.n_samples})), got shape {tuple(rays.shape)}")
+        views = rays.reshape(-1, v, self.n_samples)                                  # (n, V, S)
+        return self.encoder(views, self.positions_sh.to(rays.dtype)).reshape(len(rays), -1)   # (n V, C)
 
 
 # --- checkpoints ------------------------------------------------------------------------------

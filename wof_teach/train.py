@@ -28,6 +28,7 @@ from torch import Tensor
 from wof_teach import augment, io, raycast
 from wof_teach.augment import ViewRanges, random_rotation  # noqa: F401  (random_rotation: old home)
 from wof_teach.model import SphereModel
+from wof_teach.nn import batch_graph
 from wof_teach.priors import Mesh, icosphere
 from wof_teach.schedule import adamw_with_schedule, cycles_steps, optimise
 from wof_teach.sphere_functions import harmonic_filter, smallest_harmonic_degree
@@ -173,7 +174,9 @@ def fit(model: SphereModel, task: SphereTask, scans: Sequence[TrainingScan], con
     """Train `model` in place on `scans` (one or a few annotated scans) for `task`.
 
     The device is the model's; views are cast on the CPU and moved there. Each view of a batch
-    picks a scan in turn (view i of step s: scan (s * batch + i) mod len(scans)).
+    picks a scan in turn (view i of step s: scan (s * batch + i) mod len(scans)). A step's views
+    run as one graph (copies of the template joined by `nn.batch_graph`, once per fit); the loss
+    is the mean over views of each view's task loss, as view by view.
 
     Args:
         model: encoder + graph network with task.n_outputs outputs; trained in place.
@@ -186,31 +189,37 @@ def fit(model: SphereModel, task: SphereTask, scans: Sequence[TrainingScan], con
         raise ValueError("scans is empty: a fit needs at least one annotated scan")
     device = next(model.parameters()).device
     gen = torch.Generator().manual_seed(config.seed)
-    template64 = icosphere(config.level, dtype=torch.float64)
-    template = icosphere(config.level)                                                 # one per fit
-    directions = template64.sphere.directions                                         # (V, 3)
+    directions = icosphere(config.level, dtype=torch.float64).sphere.directions       # (V, 3)
+    template = icosphere(config.level)
+    # one per fit; one view runs on the template itself (any graph network then)
+    views_graph = template if config.batch_size == 1 else batch_graph([template] * config.batch_size,
+                                                                      model.graph)
     trainable = [p for p in model.parameters() if p.requires_grad]
     optimiser, schedule = adamw_with_schedule(
         trainable, learning_rate=config.learning_rate, betas=config.betas,
         weight_decay=config.weight_decay, warmup_steps=config.warmup_steps,
         t0_steps=config.t0_steps or config.steps, t_mult=config.t_mult)
 
-    def view_loss(step: int, i: int) -> tuple[Tensor, float]:
-        scan = scans[(step * config.batch_size + i) % len(scans)]
-        view = augment.draw_view(config.views, gen)
-        rays, target, length_mm = view_batch(scan, task, directions, view, config, gen)
-        outputs, prior = model.outputs_and_prior(rays.to(device), template)       # (V, n_outputs)
-        target = target.to(device, outputs.dtype)
-        loss = task.loss(outputs * length_mm, target) / config.batch_size
-        reported = loss.item()
-        if prior is not None and config.prior_weight > 0:
-            prior_loss = task.loss(prior * length_mm, target)
-            loss = loss + config.prior_weight * prior_loss / config.batch_size
+    def step_loss(step: int, _: int) -> tuple[Tensor, float]:
+        views = [view_batch(scans[(step * config.batch_size + i) % len(scans)], task, directions,
+                            augment.draw_view(config.views, gen), config, gen)
+                 for i in range(config.batch_size)]
+        rays = torch.cat([rays for rays, _, _ in views]).to(device)                   # (B V, S)
+        outputs, prior = model.outputs_and_prior(rays, views_graph)                   # (B V, n_outputs)
+        loss, reported = outputs.new_zeros(()), 0.0
+        for i, (_, target, length_mm) in enumerate(views):
+            part = slice(i * len(directions), (i + 1) * len(directions))
+            target = target.to(device, outputs.dtype)
+            view_loss = task.loss(outputs[part] * length_mm, target)
+            reported += view_loss.item() / config.batch_size
+            if prior is not None and config.prior_weight > 0:
+                view_loss = view_loss + config.prior_weight * task.loss(prior[part] * length_mm, target)
+            loss = loss + view_loss / config.batch_size
         return loss, reported
 
     start = time.perf_counter()
     model.train()
-    losses = optimise(optimiser, schedule, config.steps, config.batch_size, view_loss, progress)
+    losses = optimise(optimiser, schedule, config.steps, 1, step_loss, progress)
     return FitLog(losses, time.perf_counter() - start)
 
 
