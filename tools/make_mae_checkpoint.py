@@ -17,9 +17,12 @@ default: with another process on the second core, casting 8 views took 0.63 s on
 
     .venv/bin/python tools/make_mae_checkpoint.py                  # about 13 minutes on 2 CPU cores (11 of them pretraining)
     .venv/bin/python tools/make_mae_checkpoint.py --steps 20 --out /tmp/try.pt   # a quick look
-    # both styles on their own grids, results/one_shot_lv-myo's @mae_both rows (35 min here):
+    # both styles on their own grids, results/one_shot_lv-myo's @mae_both rows (35 min here;
+    # held-out MSE 0.501 x the mean ray's) and @mae_both8k rows (75 min here; 0.469 x):
     .venv/bin/python tools/make_mae_checkpoint.py --styles fatty lean --spacing-mm 0 --steps 4000 \
         --threads 2 --out mae_both.pt
+    .venv/bin/python tools/make_mae_checkpoint.py --styles fatty lean --spacing-mm 0 --steps 8000 \
+        --threads 2 --out mae_both8k.pt
 
 The checkpoint keeps the weights only (no optimiser state, so it stays small and cannot be
 resumed), plus the mean training ray (the mean-ray baseline), the phantom seeds it was made
