@@ -74,13 +74,21 @@ def test_one_shot_folds_quick_runs_the_voxel_cnn_beside_a_sphere_model(tmp_path)
 
 def test_lumen_folds_quick_grades_stenoses_and_leaks_beside_the_trivial_tube(tmp_path):
     out = tmp_path / "lumen.json"
-    options = ["--paint-copies", "2", "--evidence-weight", "0.1", "--evidence-stride", "1"]
+    options = ["--paint-copies", "2", "--evidence-weight", "0.1", "--evidence-stride", "1",
+               "--evidence-channels", "4"]
     run(["tools/lumen_folds.py", "--quick", "--modes", "cl", "--models", "gat:cylinder", "--threads", "1",
-         "--cache", str(tmp_path / "cache"), "--out", str(out), *options])
+         "--cache", str(tmp_path / "cache"), "--out", str(out), "--save-fits", str(tmp_path / "fits"), *options])
     result = json.loads(out.read_text())
     assert result["runs"][0]["commit"] and result["settings"]["steps"] == 2
-    label = "gat:cylinder conv-pos+boundary x2 evidence 0.1 stride 1"   # the default encoder and head
+    label = "gat:cylinder conv-pos+boundary x2 evidence 0.1 stride 1 4 channels"   # the default encoder and head
     fold = result["modes"]["cl"][label][0]
+    assert fold["evidence_channels"] == 4
+    from wof_teach import pipeline         # the fold's fit, kept: its head, settings and training vessel
+
+    fitted = pipeline.load_fitted(tmp_path / "fits" / "cl_gat_cylinder_fold0.pt")
+    assert fitted.model.head.local.channels == 4 and fitted.model.head.local.stride == 1
+    assert fitted.config.paint_copies == 2 and fitted.config.prior == "cylinder"
+    assert fitted.record["training"]["vessels"] == fold["vessels"] and fitted.record["provenance"]["commit"]
     assert fold["encoder"] == "conv-pos" and fold["head"] == "boundary" and fold["paint_every_mm"] == 10.0
     assert fold["paint_copies"] == 2 and fold["evidence_weight"] == 0.1 and fold["grading_patches"] == 3
     assert fold["prior_width"] == LUMEN_PRIOR_WIDTH and fold["evidence_stride"] == 1
@@ -121,6 +129,20 @@ def test_make_lumen_checkpoint_quick_stores_its_unseen_scores_and_commit(tmp_pat
     made = fitted.record["provenance"]
     assert made["script"] == "tools/make_lumen_checkpoint.py" and made["commit"] and made["train_radius_mm"] > 0
     assert set(made["unseen"][0]["trivial"]["lumen_in_reach"]) == {"dsc", "assd_mm", "hd95_mm"}
+
+
+def test_stenosis_readouts_quick_grades_each_part_of_the_shipped_lumen_fit(tmp_path):
+    out = tmp_path / "readouts.json"
+    printed = run(["tools/stenosis_readouts.py", "--quick", "--threads", "1", "--cache", str(tmp_path / "cache"),
+                   "--out", str(out)])
+    result = json.loads(out.read_text())
+    assert result["commit"] and result["test"] and result["train"]
+    for row in result["test"]:         # the read-out on the exact mask recovers the phantom's severity
+        assert set(row) >= {"model", "prior", "evidence", "reference", "truth"}
+        assert abs(row["reference"] - row["truth"]) <= 10, row
+    for row in result["train"]:        # a painted plaque narrows the lumen, at most by its severity
+        assert 0 < row["truth"] <= row["painted_severity_pct"] + 5, row
+    assert "painted plaques of its own training patch" in printed and "evidence" in printed
 
 
 def test_make_fit_checkpoints_quick_stores_its_unseen_scores_and_commit(tmp_path):

@@ -19,6 +19,9 @@ radius around every test centerline; and the fit on its own training patch. Per 
   within 1 mm of one, beside the trivial tube's;
 - self-intersecting face pairs of every vessel's mesh (exact, libigl).
 
+With --save-fits DIR each fold's fit is kept as a `wof fit` checkpoint (for `wof predict` and
+tools/stenosis_readouts.py, which grades the stenoses from each part of its boundary head).
+
 Rerun it:
 
     .venv/bin/python tools/lumen_folds.py --modes pat cl
@@ -44,7 +47,7 @@ from data_synth.cohort import load_truth, subject_seeds, write_subject
 from one_shot_folds import RESULTS, run_args, run_record, summary
 from wof_teach import io, metrics
 from wof_teach.evaluate import score_masks
-from wof_teach.pipeline import LUMEN_DEFAULT_ENCODER, LUMEN_DEFAULT_GRAPH, LUMEN_DEFAULT_HEAD
+from wof_teach.pipeline import LUMEN_DEFAULT_ENCODER, LUMEN_DEFAULT_GRAPH, LUMEN_DEFAULT_HEAD, save_fit
 from wof_teach.tasks.lumen import (LUMEN, RAY_LENGTH_MM, Lesion, lesion_grade, lumen_targets_mm,
                                    mean_radius_mm, trivial_lumen_mask, vessel_rays)
 from wof_teach.tasks.base import MaskRays
@@ -60,7 +63,7 @@ IN_REACH = "lumen_in_reach"     # the reference within RAY_LENGTH_MM of a center
 # the fit options a row's label names when given (after "graph:prior encoder+head")
 LABELLED = (("paint_every_mm", " paint {:g} mm"), ("paint_copies", " x{}"),
             ("evidence_weight", " evidence {:g}"), ("prior_width", " width {:g}"),
-            ("evidence_stride", " stride {}"))
+            ("evidence_stride", " stride {}"), ("evidence_channels", " {} channels"))
 
 
 def patch_folders(cache: Path, cohort_seed: int, n: int) -> list[Path]:
@@ -177,9 +180,18 @@ def run_fold(model: str, mode: str, train_dir: Path, test_dirs: list[Path], grad
                                paint_copies=config.paint_copies, seed=seed)
     torch.manual_seed(seed)
     net = build_lumen_model(graph, encoder=args.encoder, head=args.head,
-                            **{k: getattr(args, k) for k in ("prior_width", "evidence_stride")
+                            **{k: getattr(args, k) for k in ("prior_width", "evidence_stride", "evidence_channels")
                                if getattr(args, k) is not None})
     log = fit_lumen(net, vessels, config)
+    if args.save_fits is not None:      # the fold's fit, for tools/stenosis_readouts.py and wof predict
+        spec = {"graph": graph, "encoder": args.encoder, "head": args.head,
+                **({} if net.head is None else {"prior_width": net.head.prior_width,
+                                                "evidence_stride": net.head.local.stride,
+                                                "evidence_channels": net.head.local.channels})}
+        args.save_fits.mkdir(parents=True, exist_ok=True)
+        save_fit(args.save_fits / f"{mode}_{model.replace(':', '_')}_fold{seed - args.seed}.pt", LUMEN, spec,
+                 config.to_record(), net, [train_subject], log, run_record(args),
+                 vessels=[v.name for v in vessels if not v.painted])
     chosen = [c for c in train_subject.centerlines if names is None or c.name in names]
     train_radius = mean_radius_mm([lumen_targets_mm(vessels[0].masks, vessel_rays(c, prior)) for c in chosen])
     own = scores(predict_lumen(net, train_subject, prior).mask, train_subject, prior)
@@ -214,6 +226,7 @@ def run_fold(model: str, mode: str, train_dir: Path, test_dirs: list[Path], grad
             "paint_copies": config.paint_copies, "evidence_weight": config.evidence_weight,
             "prior_width": net.head.prior_width if net.head is not None else None,
             "evidence_stride": net.head.local.stride if net.head is not None else None,
+            "evidence_channels": net.head.local.channels if net.head is not None else None,
             "train_radius_mm": train_radius,
             "fit_seconds": log.seconds, "predict_seconds_per_subject": float(np.median(seconds)),
             "final_loss_mm2": float(np.mean(log.losses[-10:])), "own_scan": own, "test": tests,
@@ -291,6 +304,10 @@ def main() -> None:
     parser.add_argument("--evidence-stride", type=int, choices=[1, 2],
                         help="the boundary head's evidence on every sample (1) or every other (2; "
                              "default train_lumen.LUMEN_EVIDENCE_STRIDE)")
+    parser.add_argument("--evidence-channels", type=int,
+                        help="channels of the boundary head's evidence CNN (default nn.boundary.LOCAL_WIDTH)")
+    parser.add_argument("--save-fits", type=Path,
+                        help="write each fold's fit checkpoint to this folder (<mode>_<model>_fold<i>.pt)")
     parser.add_argument("--n-grade", type=int, default=40,
                         help="unseen patches whose stenoses are graded and leaks measured (the "
                              "first --n-test of them also scored; at least --n-test)")

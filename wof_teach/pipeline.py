@@ -172,7 +172,7 @@ def fit_checkpoint(task_name: str, train_paths: Sequence[str | Path], out: str |
     subjects = [io.load_subject(p, require=[*task.structures, task.landmark]) for p in train_paths]
     with _step_bar(config.steps, task.name, "loss_mm", 2, progress) as advance:
         model, config, log = fit_model(task, subjects, spec, config, advance, pretrained=pretrained)
-    return _save_fit(out, task.name, spec.to_record(), config.to_record(), model, subjects, log,
+    return save_fit(out, task.name, spec.to_record(), config.to_record(), model, subjects, log,
                      provenance, **training)
 
 
@@ -223,7 +223,7 @@ def fit_lumen_checkpoint(train_paths: Sequence[str | Path], out: str | Path, *, 
     model = build_lumen_model(**spec).to(_device())
     with _step_bar(config.steps, LUMEN, "loss_mm2", 3, progress) as advance:
         log = fit_lumen(model, training, config, advance)
-    return _save_fit(out, LUMEN, spec, config.to_record(), model, subjects, log, provenance,
+    return save_fit(out, LUMEN, spec, config.to_record(), model, subjects, log, provenance,
                      vessels=[v.name for v in training if not v.painted])
 
 
@@ -243,7 +243,7 @@ def _step_bar(steps: int, task_name: str, loss_name: str, digits: int,
         bar.close()
 
 
-def _save_fit(out: Path, task_name: str, model_spec: dict[str, Any], config: dict[str, Any],
+def save_fit(out: Path, task_name: str, model_spec: dict[str, Any], config: dict[str, Any],
               model: SphereModel, subjects: Sequence[io.Subject], log: Any,
               provenance: dict[str, Any] | None, **training: Any) -> FitResult:
     """Write the fit checkpoint of a trained model (checkpoint.FORMATS["fit"]) atomically; `training`

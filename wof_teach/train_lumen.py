@@ -35,6 +35,7 @@ from wof_teach import io, lesions, raycast
 from wof_teach.model import GRAPHS, SphereModel
 from wof_teach.nn import BoundaryHead, RayEncoder, batch_graph
 from wof_teach.nn.encoder import TUBE_BLOCKS
+from wof_teach.nn.boundary import LOCAL_WIDTH
 from wof_teach.priors import Mesh, cylinder, tube
 from wof_teach.schedule import adamw_with_schedule, cycles_steps, optimise
 from wof_teach.tasks.base import MaskRays
@@ -108,13 +109,14 @@ LUMEN_EVIDENCE_STRIDE = 2                  # its evidence scores every other sam
 
 def build_lumen_model(graph: str = "gem-unet", *, encoder: str = "conv", head: str = "linear",
                       prior_width: float = LUMEN_PRIOR_WIDTH,
-                      evidence_stride: int = LUMEN_EVIDENCE_STRIDE) -> SphereModel:
+                      evidence_stride: int = LUMEN_EVIDENCE_STRIDE,
+                      evidence_channels: int = LOCAL_WIDTH) -> SphereModel:
     """A fresh tube model: the paper's tube ray encoder (TUBE_BLOCKS, 32 samples; "conv-pos" adds
     each sample's place along the ray as a second channel) and a graph network with one output
     per ray, the radius in units of the ray length: read out linearly (the paper) or, with head
     "boundary", placed on the ray's own samples by an `nn.BoundaryHead` around the graph's
     prediction (prior width `prior_width` ray lengths; its evidence on every `evidence_stride`-th
-    sample, `nn.LocalEvidence`)."""
+    sample, `nn.LocalEvidence`, of `evidence_channels` channels)."""
     if graph not in GRAPHS:
         raise ValueError(f"graph {graph!r}: expected one of {sorted(GRAPHS)}")
     if encoder not in LUMEN_ENCODERS or head not in LUMEN_HEADS:
@@ -123,7 +125,7 @@ def build_lumen_model(graph: str = "gem-unet", *, encoder: str = "conv", head: s
     rays = RayEncoder(TUBE_BLOCKS, position=encoder == "conv-pos")
     if head == "linear":
         return SphereModel(rays, GRAPHS[graph](rays.out_channels, 1))
-    boundary = BoundaryHead(1, prior_width=prior_width, stride=evidence_stride)
+    boundary = BoundaryHead(1, prior_width=prior_width, stride=evidence_stride, channels=evidence_channels)
     return SphereModel(rays, GRAPHS[graph](rays.out_channels, boundary.prior_channels), boundary)
 
 

@@ -43,7 +43,7 @@ class LocalEvidence(nn.Module):
         if stride not in (1, 2):
             raise ValueError(f"stride must be 1 (every sample) or 2 (every other), got {stride!r}")
         pad = kernel // 2
-        self.stride = stride
+        self.stride, self.channels = stride, width
         layers: list[nn.Module] = [nn.Conv1d(1, width, kernel, stride=stride, padding=pad), nn.ReLU()]
         for d in dilations:
             layers += [nn.Conv1d(width, width, kernel, padding=d * pad, dilation=d), nn.ReLU()]
