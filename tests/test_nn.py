@@ -133,3 +133,41 @@ def test_the_position_channel_holds_each_samples_place_along_the_ray():
     torch.testing.assert_close(seen[0][1, 1], torch.arange(1, 257, dtype=torch.float32) / 256)
     # one more input channel for conv1 (8 outputs x kernel 3) and for the 1x1 skip (8 outputs)
     assert sum(p.numel() for p in encoder.parameters()) == 56_168 + 8 * 3 + 8
+
+
+def test_soft_argmax_places_by_hand():
+    from wof_teach.nn import soft_argmax_places
+
+    s = 8
+    one = torch.full((s,), -50.0)
+    one[2] = 50.0                                    # sample 3 of 8 dominates: place 3 / 8
+    two = torch.full((s,), -50.0)
+    two[[1, 5]] = 50.0                               # samples 2 and 6 tie: half way, 4 / 8
+    places = soft_argmax_places(torch.stack([one, two, torch.zeros(s)]))
+    torch.testing.assert_close(places, torch.tensor([3 / 8, 4 / 8, (s + 1) / (2 * s)]))
+
+
+def test_edge_places_join_the_embedding_and_move_with_the_ray():
+    from wof_teach.nn import RayEncoder, soft_argmax_places
+
+    torch.manual_seed(0)
+    encoder = RayEncoder(TUBE_BLOCKS, position=True, places=2).double()
+    # the position channel's 24 + 8 weights (see above); EdgePlaces: conv 2 -> 8 (kernel 5),
+    # two 8 -> 8 (kernel 5, dilations 1 and 2), 1x1 8 -> 2, each with biases
+    assert sum(p.numel() for p in encoder.parameters()) == 3_160 + 32 + 88 + 2 * 328 + 18
+    rays = torch.zeros(2, 32, dtype=torch.float64)
+    rays[0, 10:14] = torch.tensor([0.3, 1.0, -0.5, 0.8], dtype=torch.float64)
+    rays[1, 14:18] = rays[0, 10:14]                                  # the same pattern, 4 samples out
+    out = encoder(rays)
+    assert out.shape == (2, 16 + 2) and encoder.out_channels == 18
+    place = torch.arange(1, 33, dtype=torch.float64) / 32
+    x = torch.stack([rays, place.expand(2, 32)], dim=1)              # (2, 2, 32) what the encoder sees
+    scores = encoder.places.scores(x)                                # (2, 2, 32)
+    torch.testing.assert_close(out[:, 16:], soft_argmax_places(scores))
+    assert (out[:, 16:] >= 1 / 32).all() and (out[:, 16:] <= 1).all()
+    # the scores see the position channel too, so a shift is not exact; on the ray channel alone
+    # (position weights zeroed) the score profile moves with the pattern, 8 samples from the ends
+    with torch.no_grad():
+        encoder.places.scores[0].weight[:, 1] = 0
+    scores = encoder.places.scores(x)
+    torch.testing.assert_close(scores[1, :, 12:24], scores[0, :, 8:20])

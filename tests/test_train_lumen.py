@@ -248,3 +248,27 @@ def test_a_batched_step_is_the_step_of_its_views_one_by_one(straight_2mm):
     for (name, a), b in zip(batched.named_parameters(), one_by_one.parameters()):
         scale = float(b.grad.abs().max())
         torch.testing.assert_close(a.grad, b.grad, rtol=1e-4, atol=1e-5 * scale + 1e-9, msg=name)
+
+
+def test_a_fit_with_edge_places_trains_them_and_its_checkpoint_rebuilds_it(straight_2mm, tmp_path):
+    """Encoder conv-pos-edge: the graph reads EDGE_PLACES more channels per ray, a fit moves the
+    edge-place CNN, and pipeline.load_fitted rebuilds the same network from the saved spec."""
+    from wof_teach import pipeline
+    from wof_teach.tasks.lumen import LUMEN
+    from wof_teach.train_lumen import EDGE_PLACES
+
+    torch.manual_seed(0)
+    net = build_lumen_model("gat", encoder="conv-pos-edge", head="boundary")
+    assert net.encoder.out_channels == 16 + EDGE_PLACES
+    before = net.encoder.places.scores[0].weight.detach().clone()
+    config = LumenFitConfig(steps=2, batch_size=2, warmup_steps=1, t0_steps=2, t_mult=1, seed=3)
+    log = fit_lumen(net, training_vessels(straight_2mm), config)
+    assert not torch.allclose(before, net.encoder.places.scores[0].weight)
+    spec = {"graph": "gat", "encoder": "conv-pos-edge", "head": "boundary"}
+    out = tmp_path / "edge.pt"
+    pipeline.save_fit(out, LUMEN, spec, config.to_record(), net, [straight_2mm], log, None)
+    loaded = pipeline.load_fitted(out).model
+    rays = vessel_rays(straight_2mm.centerlines[0])
+    hu = 300 * torch.randn(rays.origins_mm.shape[0], 32)                   # (V, 32)
+    with torch.no_grad():
+        torch.testing.assert_close(loaded(hu, rays.graph), net.eval()(hu, rays.graph))

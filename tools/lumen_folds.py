@@ -51,7 +51,8 @@ from wof_teach.pipeline import LUMEN_DEFAULT_ENCODER, LUMEN_DEFAULT_GRAPH, LUMEN
 from wof_teach.tasks.lumen import (LUMEN, RAY_LENGTH_MM, Lesion, lesion_grade, lumen_targets_mm,
                                    mean_radius_mm, trivial_lumen_mask, vessel_rays)
 from wof_teach.tasks.base import MaskRays
-from wof_teach.train_lumen import LumenFitConfig, build_lumen_model, fit_lumen, predict_lumen, training_vessels
+from wof_teach.train_lumen import (LUMEN_ENCODERS, LumenFitConfig, build_lumen_model, fit_lumen, predict_lumen,
+                                    training_vessels)
 
 TRAIN_COHORT_SEED = 13          # issue 13: subject_seeds(13, folds) are the training patches
 TEST_COHORT_SEED = 1313         # the unseen test patches
@@ -291,7 +292,7 @@ def main() -> None:
     parser.add_argument("--n-test", type=int, default=10)
     parser.add_argument("--steps", type=int, help="optimiser steps (default: the paper's 280)")
     parser.add_argument("--batch-size", type=int, help="views per step (default 10)")
-    parser.add_argument("--encoder", default=LUMEN_DEFAULT_ENCODER, choices=["conv", "conv-pos"])
+    parser.add_argument("--encoder", default=LUMEN_DEFAULT_ENCODER, choices=list(LUMEN_ENCODERS))
     parser.add_argument("--head", default=LUMEN_DEFAULT_HEAD, choices=["linear", "boundary"])
     parser.add_argument("--paint-every-mm", type=float,
                         help="a painted lesion per this much training vessel (default 10; 0: none)")

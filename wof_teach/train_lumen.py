@@ -101,7 +101,9 @@ class LumenFitConfig:
         return cls(**{"paint_every_mm": 0.0, "paint_copies": 1, **record, **tuples})
 
 
-LUMEN_ENCODERS = ("conv", "conv-pos")     # the paper's 1D encoder; with a ray-position channel
+# the paper's 1D encoder; with a ray-position channel; and with EDGE_PLACES edge places (nn.EdgePlaces)
+LUMEN_ENCODERS = ("conv", "conv-pos", "conv-pos-edge")
+EDGE_PLACES = 2
 LUMEN_HEADS = ("linear", "boundary")       # the paper's linear read-out; nn.BoundaryHead
 LUMEN_PRIOR_WIDTH = 0.06                   # the boundary head's prior width, ray lengths (0.38 mm)
 LUMEN_EVIDENCE_STRIDE = 2                  # its evidence scores every other sample (0.4 mm apart)
@@ -112,7 +114,9 @@ def build_lumen_model(graph: str = "gem-unet", *, encoder: str = "conv", head: s
                       evidence_stride: int = LUMEN_EVIDENCE_STRIDE,
                       evidence_channels: int = LOCAL_WIDTH) -> SphereModel:
     """A fresh tube model: the paper's tube ray encoder (TUBE_BLOCKS, 32 samples; "conv-pos" adds
-    each sample's place along the ray as a second channel) and a graph network with one output
+    each sample's place along the ray as a second channel, "conv-pos-edge" also EDGE_PLACES
+    learnt edge places, `nn.EdgePlaces`, so the graph sees where along a ray its edges sit) and a
+    graph network with one output
     per ray, the radius in units of the ray length: read out linearly (the paper) or, with head
     "boundary", placed on the ray's own samples by an `nn.BoundaryHead` around the graph's
     prediction (prior width `prior_width` ray lengths; its evidence on every `evidence_stride`-th
@@ -122,7 +126,8 @@ def build_lumen_model(graph: str = "gem-unet", *, encoder: str = "conv", head: s
     if encoder not in LUMEN_ENCODERS or head not in LUMEN_HEADS:
         raise ValueError(f"encoder must be one of {LUMEN_ENCODERS} and head one of {LUMEN_HEADS}, "
                          f"got {encoder!r}, {head!r}")
-    rays = RayEncoder(TUBE_BLOCKS, position=encoder == "conv-pos")
+    rays = RayEncoder(TUBE_BLOCKS, position=encoder != "conv",
+                      places=EDGE_PLACES if encoder == "conv-pos-edge" else 0)
     if head == "linear":
         return SphereModel(rays, GRAPHS[graph](rays.out_channels, 1))
     boundary = BoundaryHead(1, prior_width=prior_width, stride=evidence_stride, channels=evidence_channels)

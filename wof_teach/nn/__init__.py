@@ -7,7 +7,7 @@ model derives from the mesh is kept on the mesh (`priors.Mesh.derived`), once pe
 
 from .batch import batch_graph
 from .boundary import BoundaryHead, BoundaryTerms, LocalEvidence
-from .encoder import SPHERE_BLOCKS, TUBE_BLOCKS, RayBlock, RayEncoder
+from .encoder import SPHERE_BLOCKS, TUBE_BLOCKS, EdgePlaces, RayBlock, RayEncoder, soft_argmax_places
 from .gat import GAT, GCN
 from .gem import GEMCNN, GEMConv, GEMResBlock, RegularNonlinearity
 from .geometry import GemGeometry, change_gauges, gem_geometry, join_gem_geometries, with_turned_gauges
@@ -16,10 +16,10 @@ from .pool import PoolGeometry, join_pool_geometries, pool, pool_geometry, unpoo
 from .unet import (GEMUNet, MultiresGeometry, change_multires_gauges, join_multires_geometries,
                    multires_geometry, unet_levels, with_turned_multires_gauges)
 
-__all__ = ["BoundaryHead", "BoundaryTerms", "GAT", "GCN", "GEMCNN", "GEMConv", "GEMResBlock", "GEMUNet",
+__all__ = ["BoundaryHead", "BoundaryTerms", "EdgePlaces", "GAT", "GCN", "GEMCNN", "GEMConv", "GEMResBlock", "GEMUNet",
            "GemGeometry", "LocalEvidence", "MultiresGeometry", "PoolGeometry", "RayBlock",
            "RayEncoder", "RegularNonlinearity",
            "SPHERE_BLOCKS", "TUBE_BLOCKS", "batch_graph", "change_gauges", "change_multires_gauges",
            "gem_conv_reference", "gem_geometry", "join_gem_geometries", "join_multires_geometries",
            "join_pool_geometries", "multires_geometry", "pool", "pool_geometry",
-           "unet_levels", "unpool", "with_turned_gauges", "with_turned_multires_gauges"]
+           "soft_argmax_places", "unet_levels", "unpool", "with_turned_gauges", "with_turned_multires_gauges"]

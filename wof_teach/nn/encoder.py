@@ -38,6 +38,47 @@ class RayBlock(nn.Module):
         return torch.relu(y + self.skip(self.pool(x)))
 
 
+def soft_argmax_places(logits: Tensor) -> Tensor:
+    """Each row's expected place under softmax(logits) along the last axis, in ray lengths: sample
+    k = 1..S sits at k / S (the convention of `RayEncoder`'s position channel).
+
+    Shapes:
+        logits (..., S) -> places (...), each in [1 / S, 1].
+    """
+    n = logits.shape[-1]
+    t = torch.arange(1, n + 1, dtype=logits.dtype, device=logits.device) / n
+    return (torch.softmax(logits, dim=-1) * t).sum(dim=-1)
+
+
+class EdgePlaces(nn.Module):
+    """Where along each ray learnt patterns sit: a small 1D CNN scores every sample for each of
+    `n_places` patterns, and a soft argmax turns each score profile into one place, ray lengths.
+
+    Not in the paper. `RayEncoder` ends in an average over the ray, which keeps what a ray holds
+    but not where: a narrowed lumen and a healthy one differ only in where the intensity falls.
+    A soft argmax keeps where and moves with the pattern (the CNN is convolutional: shifting a
+    ray's contents m samples inward shifts the scores m samples, see `soft_argmax_places`).
+
+    Shapes:
+        rays (R, C_in, S) -> places (R, n_places).
+    """
+
+    def __init__(self, in_channels: int, n_places: int, *, width: int = 8, kernel: int = 5,
+                 dilations: tuple[int, ...] = (1, 2)) -> None:
+        super().__init__()
+        if n_places < 1:
+            raise ValueError(f"n_places must be at least 1, got {n_places}")
+        pad = kernel // 2
+        layers: list[nn.Module] = [nn.Conv1d(in_channels, width, kernel, padding=pad), nn.ReLU()]
+        for d in dilations:
+            layers += [nn.Conv1d(width, width, kernel, padding=d * pad, dilation=d), nn.ReLU()]
+        layers.append(nn.Conv1d(width, n_places, 1))
+        self.scores = nn.Sequential(*layers)
+
+    def forward(self, x: Tensor) -> Tensor:
+        return soft_argmax_places(self.scores(x))                 # (R, n_places)
+
+
 class RayEncoder(nn.Module):
     """1D ResNet over each ray, then an average over what is left of the ray: one vector per ray.
 
@@ -56,19 +97,22 @@ class RayEncoder(nn.Module):
             k / S for sample k (not in the paper). Convolutions and the final average are blind to
             where along the ray a pattern sits, and a radius is exactly that; without the
             channel the network can only read it off the zero padding at the ray's ends.
+        places: add this many `EdgePlaces` outputs to the embedding (not in the paper; 0: none).
 
     Shapes:
-        rays (R, S) -> embeddings (R, blocks[-1]).
+        rays (R, S) -> embeddings (R, blocks[-1] + places).
     """
 
-    def __init__(self, blocks: tuple[int, ...] = SPHERE_BLOCKS, *, position: bool = False) -> None:
+    def __init__(self, blocks: tuple[int, ...] = SPHERE_BLOCKS, *, position: bool = False,
+                 places: int = 0) -> None:
         super().__init__()
         if not blocks:
             raise ValueError("blocks must name at least one block's channels")
         self.position = position
         channels = (2 if position else 1, *blocks)
         self.blocks = nn.Sequential(*(RayBlock(a, b) for a, b in zip(channels[:-1], channels[1:])))
-        self.out_channels = blocks[-1]
+        self.places = EdgePlaces(channels[0], places) if places else None
+        self.out_channels = blocks[-1] + places
 
     def forward(self, rays: Tensor) -> Tensor:
         if rays.ndim != 2:
@@ -77,8 +121,10 @@ class RayEncoder(nn.Module):
         if self.position:
             place = torch.arange(1, rays.shape[1] + 1, dtype=rays.dtype, device=rays.device) / rays.shape[1]
             x = torch.cat([x, place.expand(len(rays), 1, -1)], dim=1)   # (R, 2, S)
-        y = self.blocks(x)                                 # (R, C, S / 2^n_blocks)
-        return y.mean(dim=2)                               # (R, C)
+        y = self.blocks(x).mean(dim=2)                     # (R, C): over S / 2^n_blocks
+        if self.places is None:
+            return y
+        return torch.cat([y, self.places(x)], dim=1)       # (R, C + places)
 
     def receptive_field(self) -> int:
         """How many input samples one output position depends on (samples): 7 after one block,
