@@ -168,6 +168,6 @@ def test_edge_places_join_the_embedding_and_move_with_the_ray():
     # the scores see the position channel too, so a shift is not exact; on the ray channel alone
     # (position weights zeroed) the score profile moves with the pattern, 8 samples from the ends
     with torch.no_grad():
-        encoder.places.scores[0].weight[:, 1] = 0
+        encoder.places.scores.layers[0].weight[:, 1] = 0
     scores = encoder.places.scores(x)
     torch.testing.assert_close(scores[1, :, 12:24], scores[0, :, 8:20])

@@ -260,10 +260,10 @@ def test_a_fit_with_edge_places_trains_them_and_its_checkpoint_rebuilds_it(strai
     torch.manual_seed(0)
     net = build_lumen_model("gat", encoder="conv-pos-edge", head="boundary")
     assert net.encoder.out_channels == 16 + EDGE_PLACES
-    before = net.encoder.places.scores[0].weight.detach().clone()
+    before = net.encoder.places.scores.layers[0].weight.detach().clone()
     config = LumenFitConfig(steps=2, batch_size=2, warmup_steps=1, t0_steps=2, t_mult=1, seed=3)
     log = fit_lumen(net, training_vessels(straight_2mm), config)
-    assert not torch.allclose(before, net.encoder.places.scores[0].weight)
+    assert not torch.allclose(before, net.encoder.places.scores.layers[0].weight)
     spec = {"graph": "gat", "encoder": "conv-pos-edge", "head": "boundary"}
     out = tmp_path / "edge.pt"
     pipeline.save_fit(out, LUMEN, spec, config.to_record(), net, [straight_2mm], log, None)

@@ -184,11 +184,13 @@ def run_fold(model: str, mode: str, train_dir: Path, test_dirs: list[Path], grad
                             **{k: getattr(args, k) for k in ("prior_width", "evidence_stride", "evidence_channels")
                                if getattr(args, k) is not None})
     log = fit_lumen(net, vessels, config)
+    # the boundary head's settings as built (defaults filled in), for the fold record and checkpoint
+    head_spec = ({"prior_width": None, "evidence_stride": None, "evidence_channels": None} if net.head is None
+                 else {"prior_width": net.head.prior_width, "evidence_stride": net.head.local.stride,
+                       "evidence_channels": net.head.local.channels})
     if args.save_fits is not None:      # the fold's fit, for tools/stenosis_readouts.py and wof predict
         spec = {"graph": graph, "encoder": args.encoder, "head": args.head,
-                **({} if net.head is None else {"prior_width": net.head.prior_width,
-                                                "evidence_stride": net.head.local.stride,
-                                                "evidence_channels": net.head.local.channels})}
+                **({} if net.head is None else head_spec)}
         args.save_fits.mkdir(parents=True, exist_ok=True)
         save_fit(args.save_fits / f"{mode}_{model.replace(':', '_')}_fold{seed - args.seed}.pt", LUMEN, spec,
                  config.to_record(), net, [train_subject], log, run_record(args),
@@ -225,9 +227,7 @@ def run_fold(model: str, mode: str, train_dir: Path, test_dirs: list[Path], grad
             "encoder": args.encoder, "head": args.head,
             "vessels": [v.name for v in vessels if not v.painted], "paint_every_mm": config.paint_every_mm,
             "paint_copies": config.paint_copies, "evidence_weight": config.evidence_weight,
-            "prior_width": net.head.prior_width if net.head is not None else None,
-            "evidence_stride": net.head.local.stride if net.head is not None else None,
-            "evidence_channels": net.head.local.channels if net.head is not None else None,
+            **head_spec,
             "train_radius_mm": train_radius,
             "fit_seconds": log.seconds, "predict_seconds_per_subject": float(np.median(seconds)),
             "final_loss_mm2": float(np.mean(log.losses[-10:])), "own_scan": own, "test": tests,

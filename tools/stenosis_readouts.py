@@ -43,6 +43,7 @@ from data_synth.cohort import write_subject
 from lumen_folds import TEST_COHORT_SEED, holds_stenosis, patch_folders, phantom_lesions
 from one_shot_folds import run_args, run_record
 from wof_teach import io, raycast
+from wof_teach.io.subject import Centerline
 from wof_teach.model import SphereModel
 from wof_teach.pipeline import load_fitted
 from wof_teach.tasks.base import MaskRays
@@ -71,7 +72,16 @@ def readout_radii(model: SphereModel, rays_hu: Tensor, rays: VesselRays) -> dict
     return {k: (v.double() * RAY_LENGTH_MM).clamp(0.0, RAY_LENGTH_MM) for k, v in radii.items()}
 
 
-def test_grades(model: SphereModel, folders: list[Path]) -> list[dict]:
+def vessel_readouts(model: SphereModel, caster: raycast.RayCaster, masks: MaskRays, centerline: Centerline,
+                    prior: str) -> tuple[VesselRays, dict[str, Tensor]]:
+    """One vessel's rays (the fit's prior) and every readout's radii (V,) mm on them, the
+    reference mask's first exits included."""
+    rays = vessel_rays(centerline, prior)
+    hu = caster.sample(rays.origins_mm.float(), rays.directions.float(), N_SAMPLES, STEP_MM)
+    return rays, {**readout_radii(model, hu, rays), "reference": lumen_targets_mm(masks, rays)}
+
+
+def test_grades(fitted, folders: list[Path]) -> list[dict]:
     """Every phantom stenosis of `folders` inside its patch: true severity and each readout's grade."""
     rows = []
     for folder in folders:
@@ -81,12 +91,14 @@ def test_grades(model: SphereModel, folders: list[Path]) -> list[dict]:
         lines = {c.name: c for c in subject.centerlines}
         caster = raycast.image_caster(subject.image_hu, subject.affine)
         masks = MaskRays.from_masks({LUMEN: subject.masks[LUMEN]}, subject.affine)
+        readouts = {}                                      # vessel -> its rays and radii, cast once
         for lesion, true_pct, calcified in phantom_lesions(folder):
             if lesion.vessel not in lines:
                 continue
-            rays = vessel_rays(lines[lesion.vessel], "tube")
-            hu = caster.sample(rays.origins_mm.float(), rays.directions.float(), N_SAMPLES, STEP_MM)
-            radii = {**readout_radii(model, hu, rays), "reference": lumen_targets_mm(masks, rays)}
+            if lesion.vessel not in readouts:
+                readouts[lesion.vessel] = vessel_readouts(fitted.model, caster, masks, lines[lesion.vessel],
+                                                          fitted.config.prior)
+            rays, radii = readouts[lesion.vessel]
             grades = {k: lesion_grade(rays, r, lesion) for k, r in radii.items()}
             if any(g is None for g in grades.values()):        # outside the patch, or cut by its edge
                 continue
@@ -110,9 +122,7 @@ def train_grades(fitted, train_dir: Path) -> list[dict]:
     for vessel in vessels:
         if not vessel.painted:
             continue
-        rays = vessel_rays(lines[vessel.name], config.prior)
-        hu = vessel.caster.sample(rays.origins_mm.float(), rays.directions.float(), N_SAMPLES, STEP_MM)
-        radii = {**readout_radii(fitted.model, hu, rays), "reference": lumen_targets_mm(vessel.masks, rays)}
+        rays, radii = vessel_readouts(fitted.model, vessel.caster, vessel.masks, lines[vessel.name], config.prior)
         rings = {k: ring_radii_mm(rays, r) for k, r in radii.items()}
         arc = rays.mesh.rings.arclength_mm.double()
         for lesion in vessel.lesions:
@@ -177,7 +187,7 @@ def main() -> None:
     fitted = load_fitted(args.model)
     if fitted.record.get("task") != LUMEN:
         raise SystemExit(f"{args.model}: a {fitted.record.get('task')} fit, not a lumen fit")
-    test = test_grades(fitted.model, patch_folders(args.cache, TEST_COHORT_SEED, args.n_grade))
+    test = test_grades(fitted, patch_folders(args.cache, TEST_COHORT_SEED, args.n_grade))
     train = train_grades(fitted, args.train or training_patch(fitted, args.cache))
     lines = [f"{args.model.name}: unseen stenoses (first {args.n_grade} test patches)",
              *summary_lines(test, "truth"),

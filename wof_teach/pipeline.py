@@ -173,7 +173,7 @@ def fit_checkpoint(task_name: str, train_paths: Sequence[str | Path], out: str |
     with _step_bar(config.steps, task.name, "loss_mm", 2, progress) as advance:
         model, config, log = fit_model(task, subjects, spec, config, advance, pretrained=pretrained)
     return save_fit(out, task.name, spec.to_record(), config.to_record(), model, subjects, log,
-                     provenance, **training)
+                    provenance, **training)
 
 
 def spec_with_mae(spec: ModelSpec, path: str | Path) -> tuple[ModelSpec, mae.SphereMAE]:
@@ -224,7 +224,7 @@ def fit_lumen_checkpoint(train_paths: Sequence[str | Path], out: str | Path, *, 
     with _step_bar(config.steps, LUMEN, "loss_mm2", 3, progress) as advance:
         log = fit_lumen(model, training, config, advance)
     return save_fit(out, LUMEN, spec, config.to_record(), model, subjects, log, provenance,
-                     vessels=[v.name for v in training if not v.painted])
+                    vessels=[v.name for v in training if not v.painted])
 
 
 @contextmanager
@@ -244,8 +244,8 @@ def _step_bar(steps: int, task_name: str, loss_name: str, digits: int,
 
 
 def save_fit(out: Path, task_name: str, model_spec: dict[str, Any], config: dict[str, Any],
-              model: SphereModel, subjects: Sequence[io.Subject], log: Any,
-              provenance: dict[str, Any] | None, **training: Any) -> FitResult:
+             model: SphereModel, subjects: Sequence[io.Subject], log: Any,
+             provenance: dict[str, Any] | None, **training: Any) -> FitResult:
     """Write the fit checkpoint of a trained model (checkpoint.FORMATS["fit"]) atomically; `training`
     adds entries to its training record (e.g. the lumen's vessels)."""
     record = {"format": checkpoint.FORMATS["fit"], "task": task_name, "model_spec": model_spec,

@@ -34,24 +34,25 @@ class LocalEvidence(nn.Module):
     the ray's start (a narrowed coronary lumen, 3 samples of 0.2 mm).
 
     Shapes:
-        rays (R, S) -> logits (R, B, ceil(S / stride)).
+        rays (R, S), or (R, in_channels, S) -> logits (R, B, ceil(S / stride)).
     """
 
     def __init__(self, n_boundaries: int, *, width: int = LOCAL_WIDTH, kernel: int = LOCAL_KERNEL,
-                 dilations: tuple[int, ...] = LOCAL_DILATIONS, stride: int = 2) -> None:
+                 dilations: tuple[int, ...] = LOCAL_DILATIONS, stride: int = 2, in_channels: int = 1) -> None:
         super().__init__()
         if stride not in (1, 2):
             raise ValueError(f"stride must be 1 (every sample) or 2 (every other), got {stride!r}")
         pad = kernel // 2
         self.stride, self.channels = stride, width
-        layers: list[nn.Module] = [nn.Conv1d(1, width, kernel, stride=stride, padding=pad), nn.ReLU()]
+        layers: list[nn.Module] = [nn.Conv1d(in_channels, width, kernel, stride=stride, padding=pad), nn.ReLU()]
         for d in dilations:
             layers += [nn.Conv1d(width, width, kernel, padding=d * pad, dilation=d), nn.ReLU()]
         layers.append(nn.Conv1d(width, n_boundaries, 1))
         self.layers = nn.Sequential(*layers)
 
     def forward(self, rays: Tensor) -> Tensor:
-        return self.layers(rays[:, None, :])                    # (R, B, ceil(S / stride))
+        x = rays[:, None, :] if rays.ndim == 2 else rays        # (R, in_channels, S)
+        return self.layers(x)                                   # (R, B, ceil(S / stride))
 
     def positions(self, n_samples: int, like: Tensor) -> Tensor:
         """(ceil(S / stride),) where each logit sits along the ray, ray lengths: (stride j + 1) / S."""

@@ -9,6 +9,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
+from wof_teach.nn.boundary import LocalEvidence
+
 SPHERE_BLOCKS = (8, 8, 16, 16, 32, 32, 64)      # appendix A.1: 256 samples at 0.5 mm; 56,168 parameters
 TUBE_BLOCKS = (8, 8, 16)                         # appendix A.1: 32 samples at 0.2 mm; 3,160 parameters
 KERNEL = 3
@@ -51,8 +53,9 @@ def soft_argmax_places(logits: Tensor) -> Tensor:
 
 
 class EdgePlaces(nn.Module):
-    """Where along each ray learnt patterns sit: a small 1D CNN scores every sample for each of
-    `n_places` patterns, and a soft argmax turns each score profile into one place, ray lengths.
+    """Where along each ray learnt patterns sit: a small 1D CNN (`LocalEvidence` on every sample)
+    scores every sample for each of `n_places` patterns, and a soft argmax turns each score
+    profile into one place, ray lengths.
 
     Not in the paper. `RayEncoder` ends in an average over the ray, which keeps what a ray holds
     but not where: a narrowed lumen and a healthy one differ only in where the intensity falls.
@@ -68,12 +71,8 @@ class EdgePlaces(nn.Module):
         super().__init__()
         if n_places < 1:
             raise ValueError(f"n_places must be at least 1, got {n_places}")
-        pad = kernel // 2
-        layers: list[nn.Module] = [nn.Conv1d(in_channels, width, kernel, padding=pad), nn.ReLU()]
-        for d in dilations:
-            layers += [nn.Conv1d(width, width, kernel, padding=d * pad, dilation=d), nn.ReLU()]
-        layers.append(nn.Conv1d(width, n_places, 1))
-        self.scores = nn.Sequential(*layers)
+        self.scores = LocalEvidence(n_places, width=width, kernel=kernel, dilations=dilations, stride=1,
+                                    in_channels=in_channels)
 
     def forward(self, x: Tensor) -> Tensor:
         return soft_argmax_places(self.scores(x))                 # (R, n_places)
