@@ -29,7 +29,7 @@ def test_one_shot_folds_quick_writes_its_table(tmp_path):
     assert result["commit"] and result["settings"]["steps"] == 2
     shipped = ROOT / "wof_teach" / "checkpoints" / "mae_teach.pt"        # the MAE the rows loaded
     assert result["runs"][0]["mae"] == {"sha256": hashlib.sha256(shipped.read_bytes()).hexdigest()[:12],
-                                        "styles": ["fatty"]}
+                                        "styles": ["fatty", "lean"]}
     fold = result["styles"]["lean"]["gem-unet:mae:boundary"][0]          # the default row
     assert set(fold["test"][0]) == {"lv_cavity", "lv_myocardium"}
     assert set(fold["trivial"][0]["lv_cavity"]) == {"dsc", "assd_mm", "hd95_mm"}

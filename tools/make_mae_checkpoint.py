@@ -4,25 +4,26 @@ Generates heart phantoms (cached in --cache, reused when present), pretrains the
 rays from their pericardium landmarks (pretrain.TEACH: batches of 8 augmented views, 256 samples x
 0.5 mm per ray, icosphere level 3 = 642 rays, 95% hidden; one cosine cycle over --steps), then
 scores masked-ray reconstruction on held-out phantoms of the same styles beside two baselines and
-prints it all. The defaults make the shipped checkpoint: 8 phantoms of data_synth's default
-(fatty) style at 1.5 mm; `--styles fatty lean` takes --n-train phantoms of each style, and
-`--spacing-mm` none keeps each style's own grid (the lean style's anisotropic voxels).
+prints it all. The defaults make the shipped checkpoint: 8 phantoms of each of data_synth's two
+styles (fatty, lean), each on its own grid (the lean style's anisotropic voxels), 8000 steps on 2
+torch threads; `--styles fatty --spacing-mm 1.5` gives the one-style isotropic checkpoint that was
+shipped before (results/one_shot_*'s @mae_fatty rows).
 
 Level 3, not the paper's 4: on one free core of this 2-core machine a level-4 step (2562 rays,
 batch 8) took 1.6 s against 0.22 s at level 3, and after 100 level-4 steps the model had only
 learned the mean ray; the minutes the script may take buy ~7x more level-3 steps. The harmonic
-positions are continuous, so the encoder embeds level-4 rays all the same. One torch thread by
-default: with another process on the second core, casting 8 views took 0.63 s on 2 threads and
-0.07 s on 1. Anyone can rerun it:
+positions are continuous, so the encoder embeds level-4 rays all the same. With another process
+on the second core, pass `--threads 1`: casting 8 views then took 0.07 s on 1 thread against 0.63
+s on 2. Anyone can rerun it:
 
-    .venv/bin/python tools/make_mae_checkpoint.py                  # about 13 minutes on 2 CPU cores (11 of them pretraining)
+    .venv/bin/python tools/make_mae_checkpoint.py      # about 80 minutes on 2 free CPU cores (75 pretraining)
     .venv/bin/python tools/make_mae_checkpoint.py --steps 20 --out /tmp/try.pt   # a quick look
-    # both styles on their own grids, results/one_shot_lv-myo's @mae_both rows (35 min here;
-    # held-out MSE 0.501 x the mean ray's) and @mae_both8k rows (75 min here; 0.469 x):
-    .venv/bin/python tools/make_mae_checkpoint.py --styles fatty lean --spacing-mm 0 --steps 4000 \
-        --threads 2 --out mae_both.pt
-    .venv/bin/python tools/make_mae_checkpoint.py --styles fatty lean --spacing-mm 0 --steps 8000 \
-        --threads 2 --out mae_both8k.pt
+    # earlier checkpoints, still named in results/one_shot_*: @mae_fatty rows (the one shipped
+    # until the 8000-step one, 13 min here; held-out MSE 0.458 x the mean ray's on fatty phantoms)
+    # and @mae_both rows (35 min here; 0.501 x):
+    .venv/bin/python tools/make_mae_checkpoint.py --styles fatty --spacing-mm 1.5 --steps 3000 \
+        --threads 1 --out mae_fatty.pt
+    .venv/bin/python tools/make_mae_checkpoint.py --steps 4000 --out mae_both.pt
 
 The checkpoint keeps the weights only (no optimiser state, so it stays small and cannot be
 resumed), plus the mean training ray (the mean-ray baseline), the phantom seeds it was made
@@ -52,6 +53,8 @@ KIND = "heart"
 MEAN_RAY_VIEWS = 256           # augmented training views averaged for the mean-ray baseline
 HELDOUT_VIEWS_PER_SUBJECT = 4
 EVAL_SEED = 1
+SHIPPED_STYLES = ("fatty", "lean")   # the shipped checkpoint: both styles, each on its own grid
+SHIPPED_STEPS = 8000                # held-out MSE 0.469 x the mean ray against 0.501 x at 4000
 
 
 def phantom_folders(cache: Path, styles: list[str], cohort_seed: int, n: int,
@@ -67,17 +70,17 @@ def folder_mb(folders: list[Path]) -> float:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--styles", nargs="+", default=[styles.DEFAULT_STYLE], choices=list(styles.STYLES),
+    parser.add_argument("--styles", nargs="+", default=list(SHIPPED_STYLES), choices=list(styles.STYLES),
                         help="data_synth phantom styles, n-train and n-heldout phantoms of each")
     parser.add_argument("--n-train", type=int, default=8, help="training phantoms per style")
     parser.add_argument("--n-heldout", type=int, default=4, help="held-out phantoms per style")
-    parser.add_argument("--spacing-mm", type=float, default=1.5,
+    parser.add_argument("--spacing-mm", type=float, default=0,
                         help="isotropic phantom spacing in mm; 0: each style's own grid")
-    parser.add_argument("--steps", type=int, default=pretrain.TEACH.steps)
+    parser.add_argument("--steps", type=int, default=SHIPPED_STEPS)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--cache", type=Path, default=Path(tempfile.gettempdir()) / "wof_mae_phantoms")
     parser.add_argument("--out", type=Path, default=OUT)
-    parser.add_argument("--threads", type=int, default=1, help="torch threads (see the docstring)")
+    parser.add_argument("--threads", type=int, default=2, help="torch threads (see the docstring)")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     if args.spacing_mm == 0:
