@@ -175,3 +175,19 @@ console.log(JSON.stringify({{ picked: state.picked_ijk, text: root.children[0].c
     got = json.loads(subprocess.run([node, str(script)], capture_output=True, text=True, check=True).stdout)
     assert got["picked"] == [80, 8, 4]
     assert got["text"].endswith("picked voxel (80, 8, 4)")
+
+
+def test_live_view_in_a_kernel_prints_nothing_into_the_cell(tmp_path):
+    """In Jupyter (trame mode, `make lab`), the cell shows the viewer and no library chatter:
+    trame-vtklocal prints its WASM folder when its server starts."""
+    import nbclient
+    import nbformat
+    cell = nbformat.v4.new_code_cell(
+        "import os\nos.environ['WOF_VIZ'] = 'trame'\nfrom wof_teach import viz\n"
+        f"viz.show(({TETRA_VERTICES.tolist()}, {TETRA_FACES.tolist()}))")
+    notebook = nbformat.v4.new_notebook(cells=[cell])
+    nbclient.NotebookClient(notebook, timeout=120, kernel_name="python3",
+                            resources={"metadata": {"path": str(tmp_path)}}).execute()
+    kinds = [output["output_type"] for output in cell.outputs]
+    assert kinds == ["execute_result"], cell.outputs
+    assert "application/vnd.jupyter.widget-view+json" in cell.outputs[0]["data"]
