@@ -174,16 +174,22 @@ def show(*objects: Any, title: str = "3D view", scalars: Any = None,
         plotter = scene(*objects, scalars=scalars, window_size=window_size, **mesh_kwargs)
     else:
         raise ValueError("show() needs at least one mesh or a Plotter")
-    if mode == "trame":   # trame-vtklocal prints its WASM folder when it starts: not for the page
-        with contextlib.redirect_stdout(io.StringIO()):
+    if mode == "trame":
+        with _without_trame_chatter():
             return plotter.show(jupyter_backend="trame", return_viewer=True)
     return render_static(plotter, title=title)
+
+
+def _without_trame_chatter() -> contextlib.AbstractContextManager:
+    """trame-vtklocal prints its WASM folder whenever it starts a view or a page: keep it out of
+    the cell and the built page."""
+    return contextlib.redirect_stdout(io.StringIO())
 
 
 def render_static(plotter: pv.Plotter, title: str = "3D view") -> StaticView:
     """Render `plotter` off screen to a PNG and a self-contained vtk.js page, then close it."""
     png = _png_bytes(plotter.screenshot(return_img=True))
-    with contextlib.redirect_stdout(io.StringIO()):   # as in show()
+    with _without_trame_chatter():
         page = offline_page(plotter.trame.export_html(None).getvalue())
     height_px = int(plotter.window_size[1])
     plotter.close()
