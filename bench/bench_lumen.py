@@ -30,7 +30,7 @@ from wof_teach.pipeline import LUMEN_DEFAULT_ENCODER, LUMEN_DEFAULT_GRAPH, LUMEN
 from wof_teach.surfaces import capped, write_mesh
 from wof_teach.tasks.lumen import (LUMEN, N_SAMPLES, RAY_LENGTH_MM, STEP_MM, lumen_mask, lumen_surface,
                                    vessel_rays)
-from wof_teach.train_lumen import LumenFitConfig, build_lumen_model, fit_lumen, training_vessels
+from wof_teach.train_lumen import LumenFitConfig, build_lumen_model, fit_lumen, vessels_for_fit
 
 FIT_GOAL_MIN, PREDICT_GOAL_S = 10.0, 2.0
 TRAIN_SEED, TEST_SEED = 101, 202          # coronary patches; 202 holds four vessels (LM, LAD, LCx, RCA)
@@ -84,8 +84,7 @@ def main() -> None:
     full = LumenFitConfig(prior=args.prior)
     config = LumenFitConfig(prior=args.prior, steps=args.fit_steps)
     start = time.perf_counter()              # the painted copies are made once per fit: counted once
-    vessels = training_vessels(io.load_subject(train_dir), paint_every_mm=config.paint_every_mm,
-                               paint_copies=config.paint_copies)
+    vessels = vessels_for_fit(io.load_subject(train_dir), config)
     paint_s = time.perf_counter() - start
     print(f"lumen, {args.prior} prior, {torch.get_num_threads()} threads; test patch {test.image_hu.shape} "
           f"voxels, {len(test.centerlines)} vessels ({', '.join(c.name for c in test.centerlines)})")

@@ -127,6 +127,28 @@ def test_draw_lesions_spaces_them_and_repeats_with_the_seed():
         draw_lesions([10.0], 0.0, np.random.default_rng(0))
 
 
+def test_severity_range_and_concentric_share():
+    """max_severity widens the plaques' severities; concentric_share makes that share concentric
+    (pools keep their zero severity); the defaults keep the draws of earlier fits (the stream
+    draws no extra coin)."""
+    plain = draw_lesions([2000.0], 5.0, np.random.default_rng(3))
+    wide = draw_lesions([2000.0], 5.0, np.random.default_rng(3), max_severity=0.95)
+    plaques = [d for d in wide if d.kind != "pool"]
+    assert [d.centre_mm for d in wide] == [d.centre_mm for d in plain]   # same stream, other scale
+    assert max(d.severity for d in plaques) > lesions.SEVERITY[1]
+    assert all(lesions.SEVERITY[0] <= d.severity <= 0.95 for d in plaques)
+    assert all(d.severity == 0.0 for d in wide if d.kind == "pool")
+    half = [d for d in draw_lesions([2000.0], 5.0, np.random.default_rng(3), concentric_share=0.5)
+            if d.kind != "pool"]
+    share = np.mean([d.eccentricity == 0.0 for d in half])
+    assert 0.4 < share < 0.6, share                  # ~130 plaques: 0.5 +- 0.09 at 2 sigma
+    assert np.mean([d.eccentricity == 0.0 for d in plain if d.kind != "pool"]) == 0.0
+    with pytest.raises(ValueError, match="max_severity"):
+        draw_lesions([10.0], 5.0, np.random.default_rng(0), max_severity=1.0)
+    with pytest.raises(ValueError, match="concentric_share"):
+        draw_lesions([10.0], 5.0, np.random.default_rng(0), concentric_share=1.5)
+
+
 def test_bad_input_names_it(straight):
     image, mask, affine, points, _ = straight
     with pytest.raises(ValueError, match="empty"):

@@ -13,7 +13,7 @@ from wof_teach.io.subject import Centerline
 from wof_teach.lesions import draw_lesions
 from wof_teach.tasks.lumen import lumen_loss, lumen_targets_mm, vessel_rays
 from wof_teach.train_lumen import (LumenFitConfig, build_lumen_model, draw_lumen_view, fit_lumen,
-                                   predict_lumen, training_vessels)
+                                   predict_lumen, training_vessels, vessels_for_fit)
 
 SPACING_MM = 0.3
 
@@ -215,6 +215,15 @@ def test_paint_copies_are_painted_apart(straight_2mm):
                                        if k != "paint_copies"}).paint_copies == 1
     with pytest.raises(ValueError, match="paint_copies"):
         LumenFitConfig(paint_copies=0)
+    with pytest.raises(ValueError, match="paint_max_severity"):
+        LumenFitConfig(paint_max_severity=1.2)
+    with pytest.raises(ValueError, match="paint_concentric"):
+        LumenFitConfig(paint_concentric=-0.1)
+    fitted = vessels_for_fit(straight_2mm, LumenFitConfig(paint_every_mm=8.0, paint_copies=2, seed=1,
+                                                          paint_concentric=1.0))   # the config's painting
+    assert [v.painted for v in fitted] == [False, True, True]
+    plaques = [d for v in fitted for d in v.lesions if d.kind != "pool"]
+    assert plaques and all(d.eccentricity == 0.0 for d in plaques)
 
 
 def test_a_batched_step_is_the_step_of_its_views_one_by_one(straight_2mm):

@@ -3,7 +3,8 @@
 Issue 13's measure (paper Table 4). For each training mode and each fold, one data_synth coronary
 patch (a different one per fold) is fitted with `train_lumen.fit_lumen` (the paper's schedule,
 the library's default encoder and head and its painted lesions unless --encoder, --head,
---paint-every-mm, --paint-copies, --evidence-weight, --prior-width say otherwise; rows are
+--paint-every-mm, --paint-copies, --paint-max-severity, --paint-concentric, --evidence-weight,
+--prior-width say otherwise; rows are
 labelled "graph:prior encoder+head" and what was changed): on the vessel the patch follows ("cl",
 the paper's CL) or on every vessel in it ("pat"). Every test patch (never trained on, shared by the folds) is predicted from its
 centerlines and scored against its reference lumen mask: DSC, ASSD and HD95 (mm). Beside every
@@ -52,7 +53,7 @@ from wof_teach.tasks.lumen import (LUMEN, RAY_LENGTH_MM, Lesion, lesion_grade, l
                                    mean_radius_mm, trivial_lumen_mask, vessel_rays)
 from wof_teach.tasks.base import MaskRays
 from wof_teach.train_lumen import (LUMEN_ENCODERS, LumenFitConfig, build_lumen_model, fit_lumen, predict_lumen,
-                                    training_vessels)
+                                    vessels_for_fit)
 
 TRAIN_COHORT_SEED = 13          # issue 13: subject_seeds(13, folds) are the training patches
 TEST_COHORT_SEED = 1313         # the unseen test patches
@@ -62,7 +63,10 @@ POOLS = ("lv_cavity", "rv_cavity", "la_blood", "ra_blood")   # data_synth Heart 
 QUICK = dict(folds=1, n_test=2, n_grade=3, steps=2, batch_size=2)
 IN_REACH = "lumen_in_reach"     # the reference within RAY_LENGTH_MM of a centerline (see scores)
 # the fit options a row's label names when given (after "graph:prior encoder+head")
+FIT_OPTIONS = ("steps", "batch_size", "paint_every_mm", "paint_copies", "paint_max_severity",
+               "paint_concentric", "evidence_weight")     # LumenFitConfig fields these options set
 LABELLED = (("paint_every_mm", " paint {:g} mm"), ("paint_copies", " x{}"),
+            ("paint_max_severity", " severity to {:g}"), ("paint_concentric", " concentric {:g}"),
             ("evidence_weight", " evidence {:g}"), ("prior_width", " width {:g}"),
             ("evidence_stride", " stride {}"), ("evidence_channels", " {} channels"))
 
@@ -173,12 +177,9 @@ def run_fold(model: str, mode: str, train_dir: Path, test_dirs: list[Path], grad
     graph, prior = model.split(":")
     train_subject = io.load_subject(train_dir)
     names = None if mode == "pat" else [followed_vessel(train_dir)]
-    config = LumenFitConfig(prior=prior, seed=seed, **{k: getattr(args, k) for k in ("steps", "batch_size",
-                                                                                     "paint_every_mm", "paint_copies",
-                                                                                     "evidence_weight")
+    config = LumenFitConfig(prior=prior, seed=seed, **{k: getattr(args, k) for k in FIT_OPTIONS
                                                       if getattr(args, k) is not None})
-    vessels = training_vessels(train_subject, names, paint_every_mm=config.paint_every_mm,
-                               paint_copies=config.paint_copies, seed=seed)
+    vessels = vessels_for_fit(train_subject, config, names)
     torch.manual_seed(seed)
     net = build_lumen_model(graph, encoder=args.encoder, head=args.head,
                             **{k: getattr(args, k) for k in ("prior_width", "evidence_stride", "evidence_channels")
@@ -226,7 +227,8 @@ def run_fold(model: str, mode: str, train_dir: Path, test_dirs: list[Path], grad
     return {"train": train_dir.name, "mode": mode, "model": model, "seed": seed,
             "encoder": args.encoder, "head": args.head,
             "vessels": [v.name for v in vessels if not v.painted], "paint_every_mm": config.paint_every_mm,
-            "paint_copies": config.paint_copies, "evidence_weight": config.evidence_weight,
+            "paint_copies": config.paint_copies, "paint_max_severity": config.paint_max_severity,
+            "paint_concentric": config.paint_concentric, "evidence_weight": config.evidence_weight,
             **head_spec,
             "train_radius_mm": train_radius,
             "fit_seconds": log.seconds, "predict_seconds_per_subject": float(np.median(seconds)),
@@ -298,6 +300,10 @@ def main() -> None:
                         help="a painted lesion per this much training vessel (default 10; 0: none)")
     parser.add_argument("--paint-copies", type=int,
                         help="painted copies of the training scan (default LumenFitConfig's)")
+    parser.add_argument("--paint-max-severity", type=float,
+                        help="painted plaques' highest centre severity, 0..1 (default lesions.SEVERITY's)")
+    parser.add_argument("--paint-concentric", type=float,
+                        help="the share of painted plaques made concentric (default 0: all eccentric)")
     parser.add_argument("--evidence-weight", type=float,
                         help="a boundary head's evidence loss weight, mm^2 per nat (default LumenFitConfig's)")
     parser.add_argument("--prior-width", type=float,

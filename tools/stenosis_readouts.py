@@ -15,8 +15,8 @@ On two sets of lesions:
 
 - `test`: the stenoses of unseen coronary patches (the fold script's test cohort, the first
   --n-grade patches), graded against the phantom's true severity;
-- `train`: the plaques painted into the fit's own training patch (`train_lumen.training_vessels`
-  with the fit's painting settings and seed), graded against the painted mask's grade: what the
+- `train`: the plaques painted into the fit's own training patch (`train_lumen.vessels_for_fit`:
+  the fit's painting settings and seed), graded against the painted mask's grade: what the
   fit was trained on, so a readout that misses here under-fits rather than fails to generalise.
 
 Per set and readout: the share within 10 points, the median absolute error and the mean signed
@@ -50,7 +50,7 @@ from wof_teach.tasks.base import MaskRays
 from wof_teach.tasks.lumen import (LUMEN, N_SAMPLES, RAY_LENGTH_MM, STEP_MM, VesselRays,
                                    diameter_stenosis_pct, lesion_grade, lumen_targets_mm,
                                    ring_radii_mm, vessel_rays)
-from wof_teach.train_lumen import training_vessels
+from wof_teach.train_lumen import vessels_for_fit
 
 ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = ROOT / "wof_teach" / "checkpoints" / "fit_lumen.pt"
@@ -114,9 +114,7 @@ def train_grades(fitted, train_dir: Path) -> list[dict]:
     if config.paint_every_mm <= 0:
         return []
     subject = io.load_subject(train_dir)
-    vessels = training_vessels(subject, fitted.record.get("training", {}).get("vessels"),
-                               paint_every_mm=config.paint_every_mm,
-                               paint_copies=config.paint_copies, seed=config.seed)
+    vessels = vessels_for_fit(subject, config, fitted.record.get("training", {}).get("vessels"))
     lines = {c.name: c for c in subject.centerlines}
     rows = []
     for vessel in vessels:

@@ -25,7 +25,7 @@ lesion) makes calcium bloom into the lumen as on CT, and the scan's own noise st
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy import ndimage
@@ -38,7 +38,8 @@ KIND_SHARES = (0.35, 0.35, 0.30)
 CALCIFIED_HU = (650.0, 1200.0)
 SOFT_HU = (30.0, 130.0)
 POOL_SHARE = (0.9, 1.1)          # a pool's HU as a multiple of the lumen's median
-SEVERITY = (0.25, 0.85)          # diameter reduction at a plaque's centre (before eccentricity)
+SEVERITY = (0.25, 0.85)          # diameter reduction at a plaque's centre (before eccentricity); the
+                                 # upper end is draw_lesions' max_severity
 LENGTH_MM = (3.0, 9.0)
 GAP_MM = (0.3, 1.2)              # fat between the lumen wall and a painted pool
 POOL_DEPTH_MM, POOL_HALF_WIDTH_MM = 6.0, 5.0
@@ -63,15 +64,21 @@ class PaintedLesion:
     blur_mm: float
 
 
-def draw_lesions(arc_lengths_mm: Sequence[float], every_mm: float,
-                 rng: np.random.Generator) -> list[PaintedLesion]:
+def draw_lesions(arc_lengths_mm: Sequence[float], every_mm: float, rng: np.random.Generator, *,
+                 max_severity: float = SEVERITY[1], concentric_share: float = 0.0) -> list[PaintedLesion]:
     """Lesions every `every_mm` along vessels of the given lengths (mm), drawn from `rng`.
 
     Lesion k of a vessel is centred at (k + 1/2) every_mm +- 1 mm and is shorter than every_mm - 2
-    mm, so neighbours never touch; none comes within END_MARGIN_MM of an end.
+    mm, so neighbours never touch; none comes within END_MARGIN_MM of an end. A plaque's severity
+    is uniform in SEVERITY[0]..max_severity; its eccentricity uniform in 0..1, or 0 (concentric)
+    for a share `concentric_share` of the plaques (drawn only when that share is above 0, so the
+    defaults repeat the draws of fits made before these two settings).
     """
     if not every_mm > 0:
         raise ValueError(f"every_mm must be above 0, got {every_mm}")
+    if not (SEVERITY[0] <= max_severity < 1 and 0 <= concentric_share <= 1):
+        raise ValueError(f"max_severity must be in [{SEVERITY[0]}, 1) and concentric_share in [0, 1], "
+                         f"got {max_severity}, {concentric_share}")
     lesions = []
     for v, arc_mm in enumerate(arc_lengths_mm):
         for k in range(int(arc_mm // every_mm)):
@@ -81,10 +88,12 @@ def draw_lesions(arc_lengths_mm: Sequence[float], every_mm: float,
             side = rng.normal(size=3)
             hu = rng.uniform(*{"calcified": CALCIFIED_HU, "soft": SOFT_HU, "pool": POOL_SHARE}[kind])
             lesion = PaintedLesion(v, kind, float(centre), float(length),
-                                   0.0 if kind == "pool" else float(rng.uniform(*SEVERITY)),
+                                   0.0 if kind == "pool" else float(rng.uniform(SEVERITY[0], max_severity)),
                                    float(rng.uniform(0.0, 1.0)), float(hu), float(rng.uniform(*GAP_MM)),
                                    tuple(float(x) for x in side / np.linalg.norm(side)),
                                    float(rng.uniform(*BLUR_MM)))
+            if concentric_share > 0 and kind != "pool" and rng.random() < concentric_share:
+                lesion = replace(lesion, eccentricity=0.0)
             if END_MARGIN_MM <= centre - length / 2 and centre + length / 2 <= arc_mm - END_MARGIN_MM:
                 lesions.append(lesion)
     return lesions

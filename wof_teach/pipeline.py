@@ -27,7 +27,7 @@ from wof_teach.tasks.lumen import LUMEN
 from wof_teach.schedule import cycles_steps
 from wof_teach.train import FitConfig, FitLog, fit, paper_config, predict, training_scan, with_harmonic_degrees
 from wof_teach.train_lumen import (LUMEN_EVIDENCE_STRIDE, LUMEN_PRIOR_WIDTH, LumenFitConfig, build_lumen_model, fit_lumen, predict_lumen,
-                                   training_vessels)
+                                   vessels_for_fit)
 
 MESHES_DIR = "meshes"
 # CPU trade-off: a level-4 step (2562 rays) costs ~5x a level-3 step (642 rays); the paper uses 4.
@@ -216,9 +216,7 @@ def fit_lumen_checkpoint(train_paths: Sequence[str | Path], out: str | Path, *, 
     if not train_paths:
         raise ValueError("--train: name at least one annotated subject folder")
     subjects = [io.load_subject(p, require=[LUMEN, io.CENTERLINES]) for p in train_paths]
-    training = [v for s in subjects for v in training_vessels(s, vessels, paint_every_mm=config.paint_every_mm,
-                                                               paint_copies=config.paint_copies,
-                                                               seed=config.seed)]
+    training = [v for s in subjects for v in vessels_for_fit(s, config, vessels)]
     torch.manual_seed(config.seed)
     model = build_lumen_model(**spec).to(_device())
     with _step_bar(config.steps, LUMEN, "loss_mm2", 3, progress) as advance:

@@ -67,6 +67,8 @@ class LumenFitConfig:
     scale_range: tuple[float, float] = (0.8, 1.25)
     paint_every_mm: float = 10.0               # a painted lesion per this much vessel (0: none)
     paint_copies: int = 1                      # painted copies of the scan, each its own lesions
+    paint_max_severity: float = lesions.SEVERITY[1]   # painted plaques' severities run up to this
+    paint_concentric: float = 0.0              # the share of painted plaques made concentric
     prior_weight: float = 1.0                  # a boundary head's loss adds this times its prior's
     evidence_weight: float = 0.0               # ... and this times its evidence_loss, mm^2 per nat
     seed: int = 0
@@ -86,6 +88,9 @@ class LumenFitConfig:
         if not (self.jitter_mm >= 0 and 0 < self.scale_range[0] <= self.scale_range[1]):
             raise ValueError(f"jitter_mm must be at least 0 and scale_range (low, high) with "
                              f"0 < low <= high, got {self.jitter_mm}, {self.scale_range}")
+        if not (lesions.SEVERITY[0] <= self.paint_max_severity < 1 and 0 <= self.paint_concentric <= 1):
+            raise ValueError(f"paint_max_severity must be in [{lesions.SEVERITY[0]}, 1) and paint_concentric "
+                             f"in [0, 1], got {self.paint_max_severity}, {self.paint_concentric}")
         for name in ("steps", "batch_size", "t_mult", "paint_copies"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
@@ -146,8 +151,9 @@ class TrainingVessel(NamedTuple):
 
 
 def training_vessels(subject: io.Subject, names: Sequence[str] | None = None, *,
-                     paint_every_mm: float = 0.0, paint_copies: int = 1,
-                     seed: int = 0) -> list[TrainingVessel]:
+                     paint_every_mm: float = 0.0, paint_copies: int = 1, seed: int = 0,
+                     paint_max_severity: float = lesions.SEVERITY[1],
+                     paint_concentric: float = 0.0) -> list[TrainingVessel]:
     """The vessels of `subject` to train on: all of them (the paper's "Pat") or those in `names`
     (one name: "CL"). Of all of them, those shorter than a view (MIN_VIEW_RINGS rings, 4 mm: a
     branch cut by the image's edge) are left out with a warning; a named one is an error. Raises
@@ -156,7 +162,8 @@ def training_vessels(subject: io.Subject, names: Sequence[str] | None = None, *,
     With `paint_every_mm` > 0 each vessel comes 1 + `paint_copies` times: as annotated, and on
     each of `paint_copies` copies of the scan with a lesion painted every paint_every_mm of it
     (`lesions`; copy k drawn with numpy's generator of `seed`, and of (seed, k) for k >= 1),
-    marked `painted`; the vessels of one copy share its painted scan."""
+    marked `painted`; the vessels of one copy share its painted scan. `paint_max_severity` and
+    `paint_concentric` are `lesions.draw_lesions`' max_severity and concentric_share."""
     where = subject.path or "subject"
     if LUMEN not in subject.masks:
         raise ValueError(f"{where}: no masks/{LUMEN}.nii.gz to train the lumen on")
@@ -188,12 +195,24 @@ def training_vessels(subject: io.Subject, names: Sequence[str] | None = None, *,
     if paint_every_mm > 0:
         kept_rays = [r for r, ok in zip(rays, long_enough) if ok]
         seeds = [seed if k == 0 else (seed, k) for k in range(paint_copies)]
-        kept = kept + painted_vessels(subject, kept, kept_rays, paint_every_mm, seeds)
+        kept = kept + painted_vessels(subject, kept, kept_rays, paint_every_mm, seeds,
+                                      max_severity=paint_max_severity, concentric_share=paint_concentric)
     return kept
 
 
+def vessels_for_fit(subject: io.Subject, config: LumenFitConfig,
+                    names: Sequence[str] | None = None) -> list[TrainingVessel]:
+    """`training_vessels` of `subject` painted as `config` says (its paint_* settings and seed)."""
+    return training_vessels(subject, names, paint_every_mm=config.paint_every_mm,
+                            paint_copies=config.paint_copies, seed=config.seed,
+                            paint_max_severity=config.paint_max_severity,
+                            paint_concentric=config.paint_concentric)
+
+
 def painted_vessels(subject: io.Subject, vessels: Sequence[TrainingVessel], rays: Sequence[VesselRays],
-                    every_mm: float, seeds: Sequence[int | tuple[int, int]]) -> list[TrainingVessel]:
+                    every_mm: float, seeds: Sequence[int | tuple[int, int]], *,
+                    max_severity: float = lesions.SEVERITY[1],
+                    concentric_share: float = 0.0) -> list[TrainingVessel]:
     """`vessels` of `subject` again, once per seed of `seeds`: on a copy of its scan and lumen mask
     with a lesion painted every `every_mm` of each (`lesions.draw_lesions` with numpy's generator
     of that seed), copy after copy; `rays` are the vessels' own (vessel_rays, whose rings are
@@ -204,7 +223,8 @@ def painted_vessels(subject: io.Subject, vessels: Sequence[TrainingVessel], rays
     lengths = [_length_mm(v) for v in vessels]
     copies = []
     for seed in seeds:
-        drawn = lesions.draw_lesions(lengths, every_mm, np.random.default_rng(seed))
+        drawn = lesions.draw_lesions(lengths, every_mm, np.random.default_rng(seed), max_severity=max_severity,
+                                     concentric_share=concentric_share)
         image, mask = lesions.paint_lesions(subject.image_hu, subject.masks[LUMEN], subject.affine,
                                             origins, radii, drawn)
         caster = raycast.image_caster(image, subject.affine)
