@@ -44,10 +44,26 @@ def test_join_meshes_keeps_each_part_closed_and_its_levels():
     assert bool(((joined.edges < a.n_vertices).sum(1) != 1).all())
 
 
+def test_join_meshes_keeps_the_levels_every_part_has():
+    """A level-2 tube of 3 rings has no level 0 (its every 4th ring is one ring); one of 9 rings
+    has levels 0 and 1. Joined, in either order, level 0 is gone and level 1 is the parts' level
+    1 side by side: its vertices and parents move by those of the part before."""
+    short, long = bent_tube(3, 40.0), bent_tube(9, 40.0)
+    assert short.hierarchy.levels == (1, 2) and long.hierarchy.levels == (0, 1, 2)
+    for parts in ([short, long], [long, short]):
+        joined = join_meshes(parts)
+        assert joined.hierarchy.levels == (1, 2)
+        a, b = (m.hierarchy for m in parts)
+        assert torch.equal(joined.hierarchy.ids_at(1), torch.cat([a.ids_at(1), b.ids_at(1) + a.n_fine]))
+        n1 = a.n_vertices(1)
+        assert torch.equal(joined.hierarchy.parent(1),
+                           torch.cat([parts[0].hierarchy.parent(1), parts[1].hierarchy.parent(1) + n1]))
+
+
 def test_join_meshes_refuses_parts_of_different_kinds():
     with pytest.raises(ValueError, match="at least one mesh"):
         join_meshes([])
-    with pytest.raises(ValueError, match="same levels"):
+    with pytest.raises(ValueError, match="same level"):
         join_meshes([icosphere(2), icosphere(1)])
     bare = replace(icosphere(1), hierarchy=None, sphere=None)
     with pytest.raises(ValueError, match="no hierarchy"):
@@ -119,13 +135,13 @@ def test_batch_graph_refuses_what_it_cannot_join():
     not know is refused by name rather than run on geometry derived from the join."""
     sphere = icosphere(3)
     sphere = replace(sphere, vertices=sphere.vertices.double())
-    with pytest.raises(ValueError, match="same levels"):
+    with pytest.raises(ValueError, match="same level"):
         batch_graph([bent_tube(9, 15.0), sphere], GEMUNet(3, 1, blocks=(4,)))
     with pytest.raises(ValueError, match="share a dtype"):
         batch_graph([bent_tube(9, 15.0), icosphere(3)], GAT(3, 1))
     with pytest.raises(ValueError, match="knows GAT"):
         batch_graph([bent_tube(9, 15.0)], torch.nn.Linear(3, 1))
-    with pytest.raises(ValueError, match="same levels"):
+    with pytest.raises(ValueError, match="same level"):
         join_multires_geometries([GEMUNet(3, 1, blocks=(4,)).geometry(bent_tube(9, 15.0)),
                                   GEMUNet(3, 1, blocks=(4,)).geometry(icosphere(3))])
 

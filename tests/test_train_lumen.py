@@ -231,12 +231,13 @@ def test_a_batched_step_is_the_step_of_its_views_one_by_one(straight_2mm):
     view's squared error, its prior's and its evidence loss, each over the view's own rays, the
     mean over views) has the same gradient (what the fit's one update leaves on the weights).
     The views differ in ring count (a vessel shorter than a crop is used whole), so a mean over
-    all rays would not agree."""
+    all rays would not agree, and in levels: 9 rings have no level 0 (fewer than two rings
+    there), 33 have one, and the batch joins the levels both have."""
     config = LumenFitConfig(steps=1, batch_size=3, warmup_steps=1, t0_steps=1, t_mult=1, seed=5,
                             evidence_weight=0.3)
     long = training_vessels(straight_2mm)[0]
     short = training_vessels(vessel_subject(2.0, name="short"), None)[0]
-    short = short._replace(ring_origins_mm=short.ring_origins_mm[:17])     # 17 rings, 8 mm
+    short = short._replace(ring_origins_mm=short.ring_origins_mm[:9])      # 9 rings, 4 mm
     vessels = [long, short]
     torch.manual_seed(0)
     batched = build_lumen_model("gem-unet", encoder="conv-pos", head="boundary")
@@ -246,7 +247,8 @@ def test_a_batched_step_is_the_step_of_its_views_one_by_one(straight_2mm):
 
     gen = torch.Generator().manual_seed(config.seed)
     views = [draw_lumen_view(vessels[i % 2], config, gen, {}) for i in range(3)]
-    assert sorted({v.rays_hu.shape[0] for v in views}) == [17 * 48, 33 * 48]
+    assert sorted({v.rays_hu.shape[0] for v in views}) == [9 * 48, 33 * 48]
+    assert sorted({v.graph.hierarchy.levels for v in views}) == [(0, 1, 2, 3, 4), (1, 2, 3, 4)]
     one_by_one.train()
     for v in views:
         out, prior = one_by_one.outputs_and_prior(v.rays_hu, v.graph)

@@ -141,25 +141,31 @@ def join_hierarchies(parts: Sequence[Hierarchy]) -> Hierarchy:
     vertices of part 0, then those of part 1, and so on, so each index moves by the vertices of
     the parts before it (fine indices by their fine counts, coarse ones by their level's counts).
 
+    The join keeps the coarse levels that every part has: a short tube has no level with fewer
+    than two rings (`rings.ring_layout`), e.g. 9 rings at level 4 have no level 0 where 33 rings
+    have one. A network that needs a level the join lacks says so (`nn.batch.batch_graph`).
+
     Args:
-        parts: hierarchies of the same level and coarse levels, at least one.
+        parts: hierarchies of the same level, at least one.
     """
     if not parts:
         raise ValueError("join_hierarchies needs at least one hierarchy")
     first = parts[0]
     for i, h in enumerate(parts):
-        if (h.level, h.coarse_levels) != (first.level, first.coarse_levels):
-            raise ValueError(f"part {i} has levels {h.levels}, part 0 {first.levels}: only "
-                             f"hierarchies of the same levels join")
+        if h.level != first.level:
+            raise ValueError(f"part {i} is a level-{h.level} mesh, part 0 a level-{first.level} one: "
+                             f"only hierarchies of the same level join")
+    common = tuple(k for k in first.coarse_levels if all(k in h.coarse_levels for h in parts))
     fine_offsets = start_offsets([h.n_fine for h in parts])
     coarse_ids, coarse_faces, parents = [], [], []
-    for k, level in enumerate(first.coarse_levels):
+    for level in common:
+        slots = [h.slot(level) for h in parts]
         offsets = start_offsets([h.n_vertices(level) for h in parts])
-        coarse_ids.append(torch.cat([h.coarse_ids[k] + o for h, o in zip(parts, fine_offsets)]))
-        coarse_faces.append(torch.cat([h.coarse_faces[k] + o for h, o in zip(parts, offsets)]))
-        parents.append(torch.cat([h.parents[k] + o for h, o in zip(parts, offsets)]))
+        coarse_ids.append(torch.cat([h.coarse_ids[i] + o for h, i, o in zip(parts, slots, fine_offsets)]))
+        coarse_faces.append(torch.cat([h.coarse_faces[i] + o for h, i, o in zip(parts, slots, offsets)]))
+        parents.append(torch.cat([h.parents[i] + o for h, i, o in zip(parts, slots, offsets)]))
     return Hierarchy(level=first.level, n_fine=sum(h.n_fine for h in parts),
-                     coarse_levels=first.coarse_levels, coarse_ids=tuple(coarse_ids),
+                     coarse_levels=common, coarse_ids=tuple(coarse_ids),
                      coarse_faces=tuple(coarse_faces), parents=tuple(parents))
 
 
