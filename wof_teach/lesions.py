@@ -64,6 +64,15 @@ class PaintedLesion:
     blur_mm: float
 
 
+def check_plaque_draws(max_severity: float, concentric_share: float,
+                       names: tuple[str, str] = ("max_severity", "concentric_share")) -> None:
+    """Raise ValueError, naming the settings as `names`, unless SEVERITY[0] <= max_severity < 1
+    and 0 <= concentric_share <= 1 (`draw_lesions`' bounds)."""
+    if not (SEVERITY[0] <= max_severity < 1 and 0 <= concentric_share <= 1):
+        raise ValueError(f"{names[0]} must be in [{SEVERITY[0]}, 1) and {names[1]} in [0, 1], "
+                         f"got {max_severity}, {concentric_share}")
+
+
 def draw_lesions(arc_lengths_mm: Sequence[float], every_mm: float, rng: np.random.Generator, *,
                  max_severity: float = SEVERITY[1], concentric_share: float = 0.0) -> list[PaintedLesion]:
     """Lesions every `every_mm` along vessels of the given lengths (mm), drawn from `rng`.
@@ -76,9 +85,7 @@ def draw_lesions(arc_lengths_mm: Sequence[float], every_mm: float, rng: np.rando
     """
     if not every_mm > 0:
         raise ValueError(f"every_mm must be above 0, got {every_mm}")
-    if not (SEVERITY[0] <= max_severity < 1 and 0 <= concentric_share <= 1):
-        raise ValueError(f"max_severity must be in [{SEVERITY[0]}, 1) and concentric_share in [0, 1], "
-                         f"got {max_severity}, {concentric_share}")
+    check_plaque_draws(max_severity, concentric_share)
     lesions = []
     for v, arc_mm in enumerate(arc_lengths_mm):
         for k in range(int(arc_mm // every_mm)):

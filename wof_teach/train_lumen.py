@@ -88,9 +88,8 @@ class LumenFitConfig:
         if not (self.jitter_mm >= 0 and 0 < self.scale_range[0] <= self.scale_range[1]):
             raise ValueError(f"jitter_mm must be at least 0 and scale_range (low, high) with "
                              f"0 < low <= high, got {self.jitter_mm}, {self.scale_range}")
-        if not (lesions.SEVERITY[0] <= self.paint_max_severity < 1 and 0 <= self.paint_concentric <= 1):
-            raise ValueError(f"paint_max_severity must be in [{lesions.SEVERITY[0]}, 1) and paint_concentric "
-                             f"in [0, 1], got {self.paint_max_severity}, {self.paint_concentric}")
+        lesions.check_plaque_draws(self.paint_max_severity, self.paint_concentric,
+                                   ("paint_max_severity", "paint_concentric"))
         for name in ("steps", "batch_size", "t_mult", "paint_copies"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
